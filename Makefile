@@ -1,0 +1,40 @@
+# The pipeline's targets (see README.md). Every target depends on `setup`, so a fresh clone needs
+# nothing before `make all` or `make test`.
+#   CONFIG=<name>      a config in pipeline/conf/ (default: paper; `make smoke` uses smoke)
+#   ARGS="k=v ..."     dotted overrides, e.g. ARGS="maps.count=5"
+
+PYTHON  ?= python3.11
+VENV    := .venv
+PY      := $(VENV)/bin/python
+STAMP   := $(VENV)/.installed
+CONFIG  ?= paper
+ARGS    ?=
+BASE    ?= HEAD
+
+.PHONY: setup all smoke maps train evaluate tables figures status test diff bench clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.lock pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
+	@touch $(STAMP)
+
+all: setup
+	$(PY) -m pipeline all --config $(CONFIG) $(ARGS)
+
+smoke: setup
+	$(PY) -m pipeline all --config smoke $(ARGS)
+
+maps train evaluate tables figures status bench: setup
+	$(PY) -m pipeline $@ --config $(CONFIG) $(ARGS)
+
+diff: setup
+	$(PY) -m pipeline diff --config $(CONFIG) base=$(BASE) $(ARGS)
+
+test: setup
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf data results/*/ paper_figs/*/ .pytest_cache
+	@git checkout -- results/reference 2>/dev/null || true

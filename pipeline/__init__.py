@@ -1,0 +1,1 @@
+"""Multi-robot exploration under localization uncertainty with RL on graphs: the reproduction."""

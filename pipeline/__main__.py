@@ -1,0 +1,56 @@
+"""`python -m pipeline STAGE [--config NAME] [key=value ...]`.
+
+Exit codes: 0 done, 1 a stage failed, 2 bad command line or config (one line on stderr).
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+from pipeline.config import ConfigError, available_configs, load_config
+
+COMMANDS = ("maps", "train", "evaluate", "tables", "figures", "all", "status", "diff", "bench")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m pipeline", description=__doc__.splitlines()[0])
+    ap.add_argument("command", choices=COMMANDS)
+    ap.add_argument("--config", default="paper",
+                    help=f"config name in pipeline/conf/ ({', '.join(available_configs())})")
+    ap.add_argument("overrides", nargs="*", metavar="key=value")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_intermixed_args(argv)
+    try:
+        cfg = load_config(args.config, args.overrides)
+    except ConfigError as err:
+        print(f"config error: {err}", file=sys.stderr)
+        return 2
+
+    from pipeline.cache import Pipeline
+    from pipeline.stages import STAGES
+
+    pipe = Pipeline(STAGES, root=Path.cwd())
+    if args.command == "status":
+        print(f"config {cfg.name}")
+        for name, key, cached in pipe.status(cfg):
+            where = pipe.folder(name, cfg).relative_to(Path.cwd())
+            print(f"  {name:<10} {key}  {'cached' if cached else 'to run'}  {where}")
+        return 0
+    if args.command == "all":
+        targets = list(STAGES)
+    elif args.command in STAGES:
+        targets = [args.command]
+    else:
+        print(f"'{args.command}' is not built yet; available: {', '.join(STAGES)}, all, status",
+              file=sys.stderr)
+        return 2
+    for t in targets:
+        pipe.ensure(t, cfg)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Aggregation of results and the paper's figures."""

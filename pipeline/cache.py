@@ -1,0 +1,198 @@
+"""Stage keys, atomic artifact folders, manifests and `status`.
+
+A stage declares the config sections it reads, the stages it consumes and the source files it runs.
+Its key is a hash of those three things (its inputs contributing their own keys), so a change to a
+stage's config or code moves its key and every key downstream of it, while a change to a downstream
+stage's config leaves upstream keys untouched.
+
+A stage run writes into `<root>/<area>/<stage>/.tmp-<key>-<pid>-<nonce>/` and renames that folder to
+`<key>/` only once `manifest.json` is in it, so an interrupted run never leaves a folder that looks
+finished. If two runs race on one key, the first rename wins and the loser discards its copy.
+"""
+
+import hashlib
+import json
+import os
+import secrets
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Callable
+
+from pipeline.config import Config, section
+
+PACKAGE_ROOT = Path(__file__).resolve().parent
+LIBRARIES = ("gtsam", "numpy", "scipy", "pandas", "torch", "torch_geometric", "omegaconf",
+             "matplotlib")
+KEY_LENGTH = 16
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A cached pipeline step.
+
+    run(cfg, inputs, out) reads the artifact folders of its inputs (a dict name -> Path) and writes
+    its own artifacts into `out`; it must not write anywhere else.
+    """
+    name: str
+    area: str                      # "data" or "results"
+    sections: tuple[str, ...]      # config sections it reads, dotted ("maps", "sim.sonar")
+    inputs: tuple[str, ...]        # names of the stages whose artifacts it reads
+    code: tuple[str, ...]          # source files or folders, relative to the package root
+    run: Callable[[Config, dict, Path], None]
+
+
+def _hash(obj) -> str:
+    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()
+    return hashlib.sha256(blob).hexdigest()
+
+
+def code_fingerprint(paths: tuple[str, ...], root: Path | None = None) -> str:
+    """Hash of the bytes of the given source files (folders expand to their *.py, sorted)."""
+    root = root or PACKAGE_ROOT
+    files: list[Path] = []
+    for rel in paths:
+        p = root / rel
+        if p.is_dir():
+            files.extend(sorted(p.rglob("*.py")))
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise FileNotFoundError(f"stage code path {rel!r} does not exist under {root}")
+    h = hashlib.sha256()
+    for f in sorted(set(files)):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(b"\0")
+        h.update(f.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+class Pipeline:
+    """The stages of the pipeline and the folder their artifacts live in."""
+
+    def __init__(self, stages: dict[str, Stage], root: Path, code_root: Path | None = None):
+        self.stages = stages
+        self.root = Path(root)
+        self.code_root = code_root or PACKAGE_ROOT
+
+    # -- keys ------------------------------------------------------------------------------------
+    def key_material(self, name: str, cfg: Config) -> dict:
+        st = self.stages[name]
+        return {
+            "stage": name,
+            "config": {s: section(cfg, s) for s in st.sections},
+            "inputs": {i: self.key(i, cfg) for i in st.inputs},
+            "code": code_fingerprint(st.code, self.code_root),
+        }
+
+    def key(self, name: str, cfg: Config) -> str:
+        return _hash(self.key_material(name, cfg))[:KEY_LENGTH]
+
+    def folder(self, name: str, cfg: Config) -> Path:
+        return self.root / self.stages[name].area / name / self.key(name, cfg)
+
+    def is_cached(self, name: str, cfg: Config) -> bool:
+        return (self.folder(name, cfg) / "manifest.json").is_file()
+
+    def upstream(self, name: str) -> list[str]:
+        """`name` and every stage it depends on, inputs first."""
+        order: list[str] = []
+
+        def visit(n: str) -> None:
+            for i in self.stages[n].inputs:
+                visit(i)
+            if n not in order:
+                order.append(n)
+
+        visit(name)
+        return order
+
+    # -- running ---------------------------------------------------------------------------------
+    def ensure(self, name: str, cfg: Config, log=print) -> Path:
+        """Run `name` and what it needs, each only if not cached; the artifact folder of `name`."""
+        for n in self.upstream(name):
+            self._ensure_one(n, cfg, log)
+        return self.folder(name, cfg)
+
+    def _ensure_one(self, name: str, cfg: Config, log) -> Path:
+        final = self.folder(name, cfg)
+        if (final / "manifest.json").is_file():
+            log(f"{name}: cached, {self._shown(final)}")
+            return final
+        st = self.stages[name]
+        final.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_tmp(final.parent)
+        tmp = final.parent / f".tmp-{final.name}-{os.getpid()}-{secrets.token_hex(4)}"
+        tmp.mkdir()
+        started = time.time()
+        try:
+            inputs = {i: self.folder(i, cfg) for i in st.inputs}
+            st.run(cfg, inputs, tmp)
+            manifest = {
+                "stage": name,
+                "key": final.name,
+                "config_name": cfg.name,
+                "config": {s: section(cfg, s) for s in st.sections},
+                "inputs": {i: self.key(i, cfg) for i in st.inputs},
+                "code": code_fingerprint(st.code, self.code_root),
+                "libraries": library_versions(),
+                "python": sys.version.split()[0],
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
+                "seconds": round(time.time() - started, 3),
+            }
+            (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+            try:
+                os.rename(tmp, final)
+            except OSError:
+                if not (final / "manifest.json").is_file():
+                    raise
+                shutil.rmtree(tmp, ignore_errors=True)  # a concurrent run finished it first
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        log(f"{name}: done in {time.time() - started:.1f} s, {self._shown(final)}")
+        return final
+
+    def _shown(self, p: Path) -> str:
+        try:
+            return str(p.resolve().relative_to(Path.cwd().resolve()))
+        except ValueError:
+            return str(p)
+
+    def status(self, cfg: Config) -> list[tuple[str, str, bool]]:
+        return [(n, self.key(n, cfg), self.is_cached(n, cfg)) for n in self.stages]
+
+
+def _remove_stale_tmp(parent: Path) -> None:
+    """Remove temporary folders left by runs that were killed (their process is gone)."""
+    for p in parent.glob(".tmp-*"):
+        try:
+            pid = int(p.name.split("-")[2])
+        except (IndexError, ValueError):
+            continue
+        if not _pid_alive(pid):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def library_versions() -> dict[str, str]:
+    out = {}
+    for lib in LIBRARIES:
+        try:
+            out[lib] = metadata.version(lib.replace("_", "-"))
+        except metadata.PackageNotFoundError:
+            out[lib] = "absent"
+    return out

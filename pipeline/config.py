@@ -1,0 +1,212 @@
+"""The typed configuration schema, loading, overrides and validation.
+
+Every key the pipeline reads lives in one dataclass below, with its default, its allowed range and
+a comment saying where the value comes from (the paper, its predecessors, or our own choice and why).
+`pipeline/conf/<name>.yaml` files only override defaults; dotted `key=value` overrides come last.
+
+`load_config(name, overrides)` returns a validated `Config` or raises `ConfigError`, whose message
+is one line naming the key and what is allowed. Nothing in this module does any work beyond that.
+"""
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+CONF_DIR = Path(__file__).resolve().parent / "conf"
+
+
+class ConfigError(ValueError):
+    """A bad configuration: the message is one line a person can act on."""
+
+
+def spec(default: Any, *, ge: float | None = None, gt: float | None = None,
+         le: float | None = None, lt: float | None = None, choices: tuple | None = None):
+    """A dataclass field with its allowed range kept in the field's metadata."""
+    meta = {k: v for k, v in dict(ge=ge, gt=gt, le=le, lt=lt, choices=choices).items()
+            if v is not None}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: type(d)(d), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------------------------------
+# maps: the seeded evaluation environments
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class MapsConfig:
+    # Number of evaluation environments; the paper evaluates on 20.
+    count: int = spec(20, ge=1, le=10_000)
+    # Map k is generated from SeedSequence([base_seed, k]) alone, so it does not depend on `count`.
+    base_seed: int = spec(20240, ge=0)
+    # Side of the square mission area, m (paper: 80 m x 80 m).
+    size: float = spec(80.0, gt=0.0)
+    # Landmarks per map (paper: 20). Each is a point feature and a round obstacle.
+    landmarks: int = spec(20, ge=0)
+    # Obstacle radius of a landmark, m. Our choice: a pillar-sized 0.5 m keeps the APF planner's
+    # repulsion local while still forcing detours.
+    landmark_radius: float = spec(0.5, gt=0.0)
+    # Minimum distance between landmark centres, m. Our choice: 5 m leaves >= 4 m of free gap
+    # between obstacles, wide enough for the APF planner to pass between two of them.
+    min_spacing: float = spec(5.0, gt=0.0)
+    # Width of the band along the walls that holds no landmark, no robot start and (later) no
+    # frontier, m. Our choice: 4 m, two 2 m virtual-map cells (the paper forbids boundary cells).
+    boundary_band: float = spec(4.0, ge=0.0)
+    # Starting positions stored per map. Paper/predecessor team: 3 robots. The paper config stores 5
+    # so the team-size sweep (2-5) uses a prefix of the same starts.
+    robots: int = spec(3, ge=1, le=16)
+    # Largest distance between any two starting robots, m: the sonar range (7.5 m) so that every
+    # pair observes each other for SLAM initialisation, as the paper requires.
+    start_max_distance: float = spec(7.5, gt=0.0)
+    # Smallest distance between two starting robots, m (our choice: room to turn without colliding).
+    start_min_distance: float = spec(2.0, ge=0.0)
+    # Free space kept between a robot's start and any landmark surface, m (our choice).
+    start_clearance: float = spec(1.5, ge=0.0)
+    # Rejection-sampling attempts before generation gives up with a clear error.
+    max_tries: int = spec(20_000, ge=1)
+
+
+# --------------------------------------------------------------------------------------------------
+# bench: `make bench`
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class BenchConfig:
+    # Repetitions of each timed block; the median is reported.
+    repeats: int = spec(3, ge=1)
+
+
+@dataclass
+class Config:
+    # The config's name, set from the file name when loading; used for results/NAME/ folders.
+    name: str = "default"
+    maps: MapsConfig = field(default_factory=MapsConfig)
+    bench: BenchConfig = field(default_factory=BenchConfig)
+
+
+# --------------------------------------------------------------------------------------------------
+# loading and validation
+# --------------------------------------------------------------------------------------------------
+def available_configs() -> list[str]:
+    return sorted(p.stem for p in CONF_DIR.glob("*.yaml"))
+
+
+def _omegaconf_message(err: OmegaConfBaseException) -> str:
+    key = getattr(err, "full_key", None) or "?"
+    msg = str(getattr(err, "msg", "") or err).strip().splitlines()[0]
+    if "not in struct" in msg or "Key '" in msg and "not in" in msg:
+        parent = key.rsplit(".", 1)[0] if "." in key else ""
+        allowed = _keys_of(parent)
+        where = f"'{parent}'" if parent else "the top level"
+        return f"{key}: unknown key; allowed keys in {where}: {', '.join(allowed)}"
+    return f"{key}: {msg}"
+
+
+def _keys_of(dotted: str) -> list[str]:
+    node: Any = Config
+    for part in [p for p in dotted.split(".") if p]:
+        fields = {f.name: f for f in dataclasses.fields(node)}
+        if part not in fields:
+            return []
+        node = fields[part].type
+        if not dataclasses.is_dataclass(node):
+            return []
+    return [f.name for f in dataclasses.fields(node)]
+
+
+def _describe(meta: dict) -> str:
+    parts = []
+    if "choices" in meta:
+        parts.append("one of " + ", ".join(map(str, meta["choices"])))
+    for k, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
+        if k in meta:
+            parts.append(f"{sym} {meta[k]}")
+    return " and ".join(parts)
+
+
+def _check_ranges(obj: Any, prefix: str = "") -> None:
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            _check_ranges(value, key + ".")
+            continue
+        meta = f.metadata
+        if not meta:
+            continue
+        values = value if isinstance(value, list) else [value]
+        for v in values:
+            bad = False
+            if "choices" in meta and v not in meta["choices"]:
+                bad = True
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                if isinstance(v, float) and not math.isfinite(v):
+                    bad = True
+                bad |= "ge" in meta and not v >= meta["ge"]
+                bad |= "gt" in meta and not v > meta["gt"]
+                bad |= "le" in meta and not v <= meta["le"]
+                bad |= "lt" in meta and not v < meta["lt"]
+            if bad:
+                raise ConfigError(f"{key} = {value!r}: allowed values are {_describe(meta)}")
+
+
+def _check_consistency(cfg: Config) -> None:
+    """Checks that span several keys: things that cannot be placed or cannot work together."""
+    m = cfg.maps
+    usable = m.size - 2.0 * m.boundary_band
+    if usable <= 0:
+        raise ConfigError(f"maps.boundary_band = {m.boundary_band}: must be < maps.size / 2 "
+                          f"= {m.size / 2}")
+    if m.min_spacing <= 2.0 * m.landmark_radius:
+        raise ConfigError(f"maps.min_spacing = {m.min_spacing}: must exceed twice "
+                          f"maps.landmark_radius ({2 * m.landmark_radius}) so obstacles never touch")
+    # Random sequential placement of discs saturates near 0.547 coverage; stay well below it so the
+    # dart throwing always succeeds.
+    cap = int(0.35 * (usable + m.min_spacing) ** 2 / (math.pi * (m.min_spacing / 2.0) ** 2))
+    if m.landmarks > cap:
+        raise ConfigError(f"maps.landmarks = {m.landmarks}: cannot be placed at maps.min_spacing "
+                          f"= {m.min_spacing} m in a {usable:g} m square; allowed at most {cap}")
+    if m.robots > 1 and m.start_min_distance >= m.start_max_distance:
+        raise ConfigError(f"maps.start_min_distance = {m.start_min_distance}: must be < "
+                          f"maps.start_max_distance = {m.start_max_distance}")
+
+
+def load_config(name: str, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """The validated config `name` (a file in pipeline/conf/) with dotted overrides applied."""
+    path = CONF_DIR / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"--config {name}: no such config; available: "
+                          f"{', '.join(available_configs())}")
+    for item in overrides:
+        if "=" not in item or item.startswith("="):
+            raise ConfigError(f"{item}: overrides are written key=value, e.g. maps.count=5")
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(path),
+                                 OmegaConf.from_dotlist(list(overrides)))
+        merged.name = name
+        cfg = OmegaConf.to_object(merged)
+    except OmegaConfBaseException as err:
+        raise ConfigError(_omegaconf_message(err)) from None
+    except Exception as err:  # YAML syntax errors and the like
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ConfigError(f"{path.name}: {first}") from None
+    _check_ranges(cfg)
+    _check_consistency(cfg)
+    return cfg
+
+
+def section(cfg: Config, dotted: str) -> dict:
+    """A config section (e.g. 'maps' or 'sim.sonar') as a plain dict, for hashing and manifests."""
+    node: Any = cfg
+    for part in dotted.split("."):
+        node = getattr(node, part)
+    if dataclasses.is_dataclass(node):
+        return dataclasses.asdict(node)
+    return node
+
+
+def to_dict(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,8 @@
+"""Thin stages: read config, call the library, write one artifact folder.
+
+`STAGES` lists them in pipeline order; `pipeline.cache.Pipeline` runs them.
+"""
+
+from pipeline.stages import maps
+
+STAGES = {st.name: st for st in (maps.STAGE,)}

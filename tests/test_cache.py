@@ -1,0 +1,176 @@
+"""Stage keys, downstream invalidation, code fingerprints, atomic folders."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from pipeline.cache import Pipeline, Stage, code_fingerprint
+from pipeline.config import load_config
+from pipeline.stages import STAGES
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _write(name):
+    def run(cfg, inputs, out):
+        for i, folder in inputs.items():
+            assert (folder / "manifest.json").is_file(), "inputs are finished before use"
+        (out / f"{name}.txt").write_text(name)
+    return run
+
+
+@pytest.fixture
+def code_root(tmp_path):
+    root = tmp_path / "code"
+    root.mkdir()
+    for f in ("up.py", "down.py"):
+        (root / f).write_text(f"# {f}\n")
+    return root
+
+
+def _pipe(root, code_root):
+    stages = {
+        "up": Stage("up", "data", ("maps",), (), ("up.py",), _write("up")),
+        "down": Stage("down", "results", ("bench",), ("up",), ("down.py",), _write("down")),
+    }
+    return Pipeline(stages, root=root, code_root=code_root)
+
+
+def test_own_config_change_moves_stage_and_downstream(tmp_path, code_root):
+    p = _pipe(tmp_path, code_root)
+    a, b = load_config("smoke"), load_config("smoke", ["maps.count=4"])
+    assert p.key("up", a) != p.key("up", b)
+    assert p.key("down", a) != p.key("down", b)
+
+
+def test_downstream_config_change_keeps_upstream_key(tmp_path, code_root):
+    p = _pipe(tmp_path, code_root)
+    a, b = load_config("smoke"), load_config("smoke", ["bench.repeats=9"])
+    assert p.key("up", a) == p.key("up", b)
+    assert p.key("down", a) != p.key("down", b)
+
+
+def test_code_change_moves_key(tmp_path, code_root):
+    p = _pipe(tmp_path, code_root)
+    cfg = load_config("smoke")
+    up, down = p.key("up", cfg), p.key("down", cfg)
+    (code_root / "down.py").write_text("# changed\n")
+    assert p.key("up", cfg) == up and p.key("down", cfg) != down
+    (code_root / "up.py").write_text("# changed\n")
+    assert p.key("up", cfg) != up
+
+
+def test_real_maps_stage_key_follows_its_source(tmp_path):
+    import shutil
+    code = tmp_path / "pipeline"
+    shutil.copytree(ROOT / "pipeline", code, ignore=shutil.ignore_patterns("__pycache__"))
+    cfg = load_config("smoke")
+    before = Pipeline(STAGES, tmp_path, code_root=code).key("maps", cfg)
+    with open(code / "sim" / "world.py", "a") as f:
+        f.write("\n# a change\n")
+    assert Pipeline(STAGES, tmp_path, code_root=code).key("maps", cfg) != before
+
+
+def test_fingerprint_is_content_based(code_root):
+    a = code_fingerprint(("up.py",), code_root)
+    os.utime(code_root / "up.py", (0, 0))
+    assert code_fingerprint(("up.py",), code_root) == a
+
+
+def test_cached_stage_is_not_rerun(tmp_path, code_root):
+    p = _pipe(tmp_path, code_root)
+    cfg = load_config("smoke")
+    logs = []
+    p.ensure("down", cfg, log=logs.append)
+    p.ensure("down", cfg, log=logs.append)
+    assert [line.split(":")[1].split(",")[0].strip().split()[0] for line in logs] == \
+        ["done", "done", "cached", "cached"]
+    manifest = (p.folder("down", cfg) / "manifest.json").read_text()
+    for field in ('"stage"', '"key"', '"config"', '"inputs"', '"code"', '"libraries"',
+                  '"started"', '"seconds"'):
+        assert field in manifest
+
+
+def test_failed_stage_leaves_nothing_finished(tmp_path, code_root):
+    p = _pipe(tmp_path, code_root)
+    cfg = load_config("smoke")
+
+    def boom(cfg, inputs, out):
+        (out / "half.txt").write_text("half")
+        raise RuntimeError("killed mid-write")
+
+    p.stages["up"] = Stage("up", "data", ("maps",), (), ("up.py",), boom)
+    with pytest.raises(RuntimeError):
+        p.ensure("up", cfg)
+    parent = tmp_path / "data" / "up"
+    assert not p.folder("up", cfg).exists()
+    assert list(parent.iterdir()) == []
+    p.stages["up"] = Stage("up", "data", ("maps",), (), ("up.py",), _write("up"))
+    p.ensure("down", cfg, log=lambda s: None)
+    assert (p.folder("up", cfg) / "up.txt").read_text() == "up"
+
+
+def test_killed_process_leaves_nothing_finished(tmp_path):
+    script = textwrap.dedent(f"""
+        import sys, time
+        from pathlib import Path
+        from pipeline.cache import Pipeline, Stage
+        from pipeline.config import load_config
+        def slow(cfg, inputs, out):
+            (out / "part").write_text("x")
+            print("writing", flush=True)
+            time.sleep(float(sys.argv[1]))
+            (out / "done").write_text("y")
+        p = Pipeline({{"s": Stage("s", "data", ("maps",), (), ("cache.py",), slow)}},
+                     root=Path({str(tmp_path)!r}))
+        p.ensure("s", load_config("smoke"))
+    """)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-c", script, "60"], stdout=subprocess.PIPE,
+                            env=env, text=True)
+    assert proc.stdout.readline().strip() == "writing"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    parent = tmp_path / "data" / "s"
+    assert [p.name for p in parent.iterdir() if not p.name.startswith(".tmp-")] == []
+    done = subprocess.run([sys.executable, "-c", script, "0"], env=env, capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr
+    finished = [p for p in parent.iterdir()]
+    assert len(finished) == 1 and (finished[0] / "done").is_file()
+    assert (finished[0] / "manifest.json").is_file()
+
+
+def test_racing_runs_on_one_key_do_not_corrupt(tmp_path, code_root):
+    p = _pipe(tmp_path, code_root)
+    cfg = load_config("smoke")
+
+    def slowish(cfg, inputs, out):
+        time.sleep(0.2)
+        (out / "up.txt").write_text("up")
+
+    p.stages["up"] = Stage("up", "data", ("maps",), (), ("up.py",), slowish)
+    errors = []
+
+    def go():
+        try:
+            p.ensure("up", cfg, log=lambda s: None)
+        except Exception as e:  # pragma: no cover - the assertion below reports it
+            errors.append(e)
+
+    threads = [threading.Thread(target=go) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    parent = tmp_path / "data" / "up"
+    assert [q.name for q in parent.iterdir()] == [p.key("up", cfg)]
+    assert (p.folder("up", cfg) / "up.txt").read_text() == "up"
