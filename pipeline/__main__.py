@@ -39,6 +39,9 @@ def main(argv: list[str] | None = None) -> int:
             where = pipe.folder(name, cfg).relative_to(Path.cwd())
             print(f"  {name:<10} {key}  {'cached' if cached else 'to run'}  {where}")
         return 0
+    if args.command == "bench":
+        from pipeline.stages import bench
+        return bench.main(cfg)
     if args.command == "all":
         targets = list(STAGES)
     elif args.command in STAGES:

@@ -58,7 +58,7 @@ class MapsConfig:
     boundary_band: float = spec(4.0, ge=0.0)
     # Starting positions stored per map. Paper/predecessor team: 3 robots. The paper config stores 5
     # so the team-size sweep (2-5) uses a prefix of the same starts.
-    robots: int = spec(3, ge=1, le=16)
+    robots: int = spec(3, ge=1, le=8)
     # Largest distance between any two starting robots, m: the sonar range (7.5 m) so that every
     # pair observes each other for SLAM initialisation, as the paper requires.
     start_max_distance: float = spec(7.5, gt=0.0)
@@ -68,6 +68,114 @@ class MapsConfig:
     start_clearance: float = spec(1.5, ge=0.0)
     # Rejection-sampling attempts before generation gives up with a clear error.
     max_tries: int = spec(20_000, ge=1)
+
+
+# --------------------------------------------------------------------------------------------------
+# sim: the simulator, its sensors, SLAM, local planner and communication
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class MotionConfig:
+    # Paper: constant speed 1 m/s, one step per second, moving only along the heading.
+    step_length: float = spec(1.0, gt=0.0)
+    # Paper: the robot rotates by at most 15 degrees per step.
+    max_turn_deg: float = spec(15.0, gt=0.0, le=180.0)
+
+
+@dataclass
+class OdometryConfig:
+    # Paper: accelerometer (translation) error 0.05 m per step; applied to x and y in the body frame.
+    sigma_xy: float = spec(0.05, gt=0.0)
+    # Paper: gyro error 0.5 degrees per step.
+    sigma_theta_deg: float = spec(0.5, gt=0.0)
+
+
+@dataclass
+class SonarConfig:
+    # Paper: maximum sensing range 7.5 m, range error 0.002 m, bearing error 0.5 degrees.
+    max_range: float = spec(7.5, gt=0.0)
+    sigma_range: float = spec(0.002, gt=0.0)
+    sigma_bearing_deg: float = spec(0.5, gt=0.0)
+
+
+@dataclass
+class RendezvousConfig:
+    # Robots observe each other's relative pose within this range (ours: the sonar's 7.5 m).
+    max_range: float = spec(7.5, gt=0.0)
+    # Predecessor's inter-robot factor: 0.1 m, 0.004 rad (= 0.23 degrees).
+    sigma_xy: float = spec(0.1, gt=0.0)
+    sigma_theta_deg: float = spec(0.23, gt=0.0)
+    # A pair in range adds one rendezvous factor every `interval` steps (ours: 5; a factor each
+    # step adds little information over its neighbours and doubles the iSAM2 work while together).
+    interval: int = spec(5, ge=1)
+
+
+@dataclass
+class SlamConfig:
+    # Predecessor: prior on robot 0's first pose only, sigmas 1e-4 m and 1e-6 rad.
+    prior_sigma_xy: float = spec(1e-4, gt=0.0)
+    prior_sigma_theta: float = spec(1e-6, gt=0.0)
+    # iSAM2 relinearisation (gtsam defaults: 0.1 and 10). Ours: relinearise every update when a
+    # variable moved more than 0.01, so a loop closure is absorbed at once.
+    relinearize_threshold: float = spec(0.01, gt=0.0)
+    relinearize_skip: int = spec(1, ge=1)
+    # Predecessor used QR; Cholesky is faster and, with our conditioning, gives the same answers.
+    factorization: str = spec("CHOLESKY", choices=("CHOLESKY", "QR"))
+
+
+@dataclass
+class ApfConfig:
+    # Attraction gain per metre to the goal (conic well), and Khatib repulsion gain.
+    attraction: float = spec(1.0, gt=0.0)
+    repulsion: float = spec(2.0, ge=0.0)
+    # Influence distances: landmarks (from the obstacle surface), walls, teammates (centre to
+    # centre), m. Ours: about two steps of look-ahead for obstacles, less for walls and robots.
+    influence: float = spec(2.0, gt=0.0)
+    wall_influence: float = spec(1.5, gt=0.0)
+    robot_influence: float = spec(1.5, gt=0.0)
+    # Hard clearance kept after every move, m: to obstacle surfaces and walls, and between robots.
+    safety_margin: float = spec(0.3, ge=0.0)
+    robot_clearance: float = spec(0.8, ge=0.0)
+    # Headings scored per step across [-max_turn, +max_turn] (odd: one is straight on).
+    candidates: int = spec(7, ge=3)
+    # A goal counts as reached within this distance, m. With 1 m steps and 15 degree turns the
+    # turning radius is 3.8 m; 1.5 m lets a robot reach goals it passes near without orbiting.
+    goal_radius: float = spec(1.5, gt=0.0)
+    # Stuck: no improvement of the best distance to the goal by `progress_min` m in `stuck_steps`.
+    stuck_steps: int = spec(15, ge=1)
+    progress_min: float = spec(0.5, ge=0.0)
+
+
+@dataclass
+class CommsConfig:
+    # Range limit for messages, m; 0 = unlimited. Defaults are perfect communication (the
+    # centralised case the paper trains in); the evaluation sweeps degrade them.
+    range: float = spec(0.0, ge=0.0)
+    drop: float = spec(0.0, ge=0.0, le=1.0)
+    delay: int = spec(0, ge=0)
+
+
+@dataclass
+class EpisodeConfig:
+    # Paper: an episode ends when a robot has moved more than 300 steps ...
+    max_steps: int = spec(300, ge=1)
+    # ... or the SLAM RMSE exceeds sigma_max = 1 m ...
+    sigma_max: float = spec(1.0, gt=0.0)
+    # ... or the exploration ratio reaches eta_min = 0.85.
+    eta_min: float = spec(0.85, gt=0.0, le=1.0)
+
+
+@dataclass
+class SimConfig:
+    # Paper's predecessor: 3 robots; the starts stored per map bound it (maps.robots).
+    team_size: int = spec(3, ge=1, le=8)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    sonar: SonarConfig = field(default_factory=SonarConfig)
+    rendezvous: RendezvousConfig = field(default_factory=RendezvousConfig)
+    slam: SlamConfig = field(default_factory=SlamConfig)
+    apf: ApfConfig = field(default_factory=ApfConfig)
+    comms: CommsConfig = field(default_factory=CommsConfig)
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -84,6 +192,7 @@ class Config:
     # The config's name, set from the file name when loading; used for results/NAME/ folders.
     name: str = "default"
     maps: MapsConfig = field(default_factory=MapsConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
 
 
@@ -169,6 +278,15 @@ def _check_consistency(cfg: Config) -> None:
     if m.landmarks > cap:
         raise ConfigError(f"maps.landmarks = {m.landmarks}: cannot be placed at maps.min_spacing "
                           f"= {m.min_spacing} m in a {usable:g} m square; allowed at most {cap}")
+    if cfg.sim.team_size > m.robots:
+        raise ConfigError(f"sim.team_size = {cfg.sim.team_size}: must be <= maps.robots = "
+                          f"{m.robots}, the starts stored per map")
+    if m.start_max_distance > min(cfg.sim.sonar.max_range, cfg.sim.rendezvous.max_range):
+        raise ConfigError(f"maps.start_max_distance = {m.start_max_distance}: must be <= the "
+                          f"sensing range ({cfg.sim.rendezvous.max_range} m) so that robot 0 "
+                          f"observes every teammate at the start")
+    if cfg.sim.apf.candidates % 2 == 0:
+        raise ConfigError(f"sim.apf.candidates = {cfg.sim.apf.candidates}: must be odd")
     if m.robots > 1 and m.start_min_distance >= m.start_max_distance:
         raise ConfigError(f"maps.start_min_distance = {m.start_min_distance}: must be < "
                           f"maps.start_max_distance = {m.start_max_distance}")

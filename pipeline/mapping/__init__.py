@@ -1,0 +1,1 @@
+"""What the team knows: SLAM, virtual maps, frontiers, the exploration graph."""

@@ -1,0 +1,198 @@
+"""Multi-robot factor-graph SLAM on one joint gtsam iSAM2 (the centralised mode).
+
+Keys: robot r's i-th pose is `gtsam.symbol(ROBOT_CHARS[r], i)`, landmark j is `L(j)`.
+Factors, as in the paper's Eq. 1-3:
+  - a prior on robot 0's first pose, at its true start, which anchors the SLAM frame to the world
+    (so errors against ground truth need no alignment);
+  - the other robots' first poses tied in by robot 0's initial rendezvous observations of them;
+  - odometry `BetweenFactorPose2` between consecutive poses of a robot;
+  - `BearingRangeFactor2D` to landmarks, each landmark initialised from its first observation;
+  - rendezvous `BetweenFactorPose2` between the current poses of two robots in range.
+
+One `update()` per team step. The current pose of every robot and its marginal covariance are
+refreshed after each update from iSAM2 itself (`calculateEstimatePose2`, `marginalCovariance`: for
+the newest variables, which sit at the root of the Bayes tree, these are cheap), and everything
+else (all poses, all landmarks, their covariances) is computed on demand at decision time.
+"""
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L
+
+from pipeline.sim.robot import NoiseSigmas
+
+ROBOT_CHARS = "abcdefgh"
+MAX_ROBOTS = len(ROBOT_CHARS)
+
+
+def pose_key(robot: int, index: int) -> int:
+    return gtsam.symbol(ROBOT_CHARS[robot], index)
+
+
+def landmark_key(j: int) -> int:
+    return L(j)
+
+
+@dataclass(frozen=True)
+class SlamParams:
+    prior_xy: float              # m, robot 0's first pose
+    prior_theta: float           # rad
+    relinearize_threshold: float
+    relinearize_skip: int
+    factorization: str           # "CHOLESKY" or "QR"
+
+
+@dataclass(frozen=True)
+class NoiseModels:
+    """The factor noise models, built once per SLAM instance (gtsam-example style)."""
+    prior: gtsam.noiseModel.Base
+    odometry: gtsam.noiseModel.Base
+    bearing_range: gtsam.noiseModel.Base
+    rendezvous: gtsam.noiseModel.Base
+
+    @staticmethod
+    def build(sig: NoiseSigmas, p: SlamParams) -> "NoiseModels":
+        d = gtsam.noiseModel.Diagonal.Sigmas
+        return NoiseModels(
+            prior=d(np.array([p.prior_xy, p.prior_xy, p.prior_theta])),
+            odometry=d(np.array([sig.odom_xy, sig.odom_xy, sig.odom_theta])),
+            bearing_range=d(np.array([sig.sonar_bearing, sig.sonar_range])),
+            rendezvous=d(np.array([sig.rdv_xy, sig.rdv_xy, sig.rdv_theta])),
+        )
+
+
+def isam2_params(p: SlamParams) -> gtsam.ISAM2Params:
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(p.relinearize_threshold)
+    params.relinearizeSkip = p.relinearize_skip
+    params.setFactorization(p.factorization)
+    return params
+
+
+def _pose2(v) -> gtsam.Pose2:
+    return gtsam.Pose2(float(v[0]), float(v[1]), float(v[2]))
+
+
+class TeamSlam:
+    """The team's joint factor graph, solved incrementally with iSAM2."""
+
+    def __init__(self, n_robots: int, sig: NoiseSigmas, params: SlamParams, record: bool = False):
+        if not 1 <= n_robots <= MAX_ROBOTS:
+            raise ValueError(f"team size must be 1..{MAX_ROBOTS}, got {n_robots}")
+        self.n = n_robots
+        self.noise = NoiseModels.build(sig, params)
+        self.isam = gtsam.ISAM2(isam2_params(params))
+        self.n_poses = [0] * n_robots          # poses of each robot in the graph
+        self.landmarks: dict[int, int] = {}    # landmark id -> robot that first observed it
+        self.current = np.zeros((n_robots, 3))  # estimate of each robot's newest pose
+        self.current_cov = np.zeros((n_robots, 3, 3))
+        self.updates: list[tuple[gtsam.NonlinearFactorGraph, gtsam.Values]] | None = (
+            [] if record else None)            # for replaying the same factors (benchmarks)
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+
+    # -- building the graph ----------------------------------------------------------------------
+    def initialize(self, start0: np.ndarray, observed: np.ndarray, z: np.ndarray) -> None:
+        """Robot 0's prior at `start0`, and its rendezvous observations `z` of robots `observed`
+        (one per other robot) that initialise and tie in their first poses. Landmark observations
+        from the first poses may follow; then `update()`."""
+        if sorted(observed.tolist()) != list(range(1, self.n)):
+            raise ValueError("robot 0 must observe every teammate at the start (got "
+                             f"{sorted(observed.tolist())})")
+        k0 = pose_key(0, 0)
+        p0 = _pose2(start0)
+        self._graph.add(gtsam.PriorFactorPose2(k0, p0, self.noise.prior))
+        self._values.insert(k0, p0)
+        for r, zr in zip(observed.tolist(), z):
+            rel = _pose2(zr)
+            self._graph.add(gtsam.BetweenFactorPose2(k0, pose_key(r, 0), rel,
+                                                     self.noise.rendezvous))
+            self._values.insert(pose_key(r, 0), p0.compose(rel))
+        self.n_poses = [1] * self.n
+
+    def add_odometry(self, robot: int, z: np.ndarray) -> None:
+        i = self.n_poses[robot]
+        rel = _pose2(z)
+        self._graph.add(gtsam.BetweenFactorPose2(pose_key(robot, i - 1), pose_key(robot, i), rel,
+                                                 self.noise.odometry))
+        guess = _pose2(self.current[robot]).compose(rel)
+        self._values.insert(pose_key(robot, i), guess)
+        self.current[robot] = (guess.x(), guess.y(), guess.theta())  # until update() refines it
+        self.n_poses[robot] = i + 1
+
+    def add_landmarks(self, robot: int, ids: np.ndarray, bearings: np.ndarray,
+                      ranges: np.ndarray) -> None:
+        """Bearing-range observations from the robot's newest pose (added this step)."""
+        key = pose_key(robot, self.n_poses[robot] - 1)
+        guess = None
+        for j, b, r in zip(ids.tolist(), bearings.tolist(), ranges.tolist()):
+            self._graph.add(gtsam.BearingRangeFactor2D(key, landmark_key(j), gtsam.Rot2(b), r,
+                                                       self.noise.bearing_range))
+            if j not in self.landmarks:
+                if guess is None:
+                    guess = self._values.atPose2(key) if self._values.exists(key) else \
+                        self.isam.calculateEstimatePose2(key)
+                a = guess.theta() + b
+                self._values.insert(landmark_key(j), np.array([guess.x() + r * np.cos(a),
+                                                               guess.y() + r * np.sin(a)]))
+                self.landmarks[j] = robot
+
+    def add_rendezvous(self, a: int, b: int, z: np.ndarray) -> None:
+        """Robot a observed robot b's pose `z` (in a's frame), both at their newest poses."""
+        self._graph.add(gtsam.BetweenFactorPose2(
+            pose_key(a, self.n_poses[a] - 1), pose_key(b, self.n_poses[b] - 1), _pose2(z),
+            self.noise.rendezvous))
+
+    def update(self) -> None:
+        """One iSAM2 update with everything added since the last one; refreshes current poses."""
+        if self.updates is not None:
+            self.updates.append((self._graph, self._values))
+        self.isam.update(self._graph, self._values)
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        for r in range(self.n):
+            k = pose_key(r, self.n_poses[r] - 1)
+            p = self.isam.calculateEstimatePose2(k)
+            self.current[r] = (p.x(), p.y(), p.theta())
+            self.current_cov[r] = self.isam.marginalCovariance(k)
+
+    # -- reading the solution --------------------------------------------------------------------
+    def estimate(self) -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
+        """All pose estimates, per robot (n_i, 3), and landmark estimates {id: (2,)}."""
+        values = self.isam.calculateEstimate()
+        poses = gtsam.utilities.extractPose2(values)  # sorted by key: robot-major, then index
+        out, row = [], 0
+        for r in range(self.n):
+            out.append(poses[row:row + self.n_poses[r]])
+            row += self.n_poses[r]
+        pts = gtsam.utilities.extractPoint2(values)
+        lms = {j: pts[i] for i, j in enumerate(sorted(self.landmarks))}
+        return out, lms
+
+    def pose_covariance(self, robot: int, index: int) -> np.ndarray:
+        return self.isam.marginalCovariance(pose_key(robot, index))
+
+    def landmark_covariance(self, j: int) -> np.ndarray:
+        return self.isam.marginalCovariance(landmark_key(j))
+
+    def marginals(self) -> gtsam.Marginals:
+        """A joint `gtsam.Marginals` over the whole current graph (for many covariances at once)."""
+        return gtsam.Marginals(self.isam.getFactorsUnsafe(), self.isam.calculateEstimate())
+
+
+def replay(updates, params: SlamParams) -> gtsam.ISAM2:
+    """Feed recorded (factors, values) updates into a bare iSAM2: the SLAM-only floor."""
+    isam = gtsam.ISAM2(isam2_params(params))
+    for graph, values in updates:
+        isam.update(graph, values)
+    return isam
+
+
+def rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
+    """Root mean square of the position errors of matched rows (..., >=2); NaN for no rows."""
+    if len(estimate) == 0:
+        return float("nan")
+    d = np.asarray(estimate)[..., :2] - np.asarray(truth)[..., :2]
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=-1))))

@@ -1,0 +1,120 @@
+"""`make bench`: the performance benchmark, every ratio measured in one run.
+
+Rows (name, value, unit, reference, ratio):
+  - simulator + SLAM: robot-steps per second of a 3-robot, 300-step episode on paper map 0 with a
+    fixed goal sequence, beside the SLAM-only floor (the same factors replayed into a bare iSAM2)
+    measured in the same run; the ratio is our time over the floor's.
+  - covariances at decision time for every pose and landmark of that episode's final graph: one
+    `marginalCovariance` per variable from iSAM2, against a joint `gtsam.Marginals`.
+
+Everything runs on one thread: torch is set to one thread and the gtsam wheel has no TBB.
+"""
+
+import dataclasses
+import statistics
+import time
+
+import numpy as np
+
+from pipeline.config import Config
+from pipeline.mapping.slam import landmark_key, pose_key, replay
+from pipeline.sim.episode import TeamEnv
+from pipeline.sim.world import generate_map
+
+BENCH_SEED = 12345
+BENCH_STEPS = 300
+BENCH_TEAM = 3
+
+
+def _goal_sequence(world, n_robots: int, count: int, rng: np.random.Generator) -> np.ndarray:
+    """`count` free goals per robot, fixed by the seed: (n_robots, count, 2)."""
+    band = world.boundary_band
+    goals = np.empty((n_robots, count, 2))
+    for r in range(n_robots):
+        k = 0
+        while k < count:
+            g = rng.uniform(band, world.size - band, size=2)
+            if world.obstacle_clearance(g) > 1.0:
+                goals[r, k] = g
+                k += 1
+    return goals
+
+
+def run_episode(cfg: Config, record: bool = True):
+    """A 3-robot, 300-step episode on paper map 0 with a fixed goal sequence; returns the env."""
+    maps_cfg = dataclasses.replace(cfg.maps, robots=max(cfg.maps.robots, BENCH_TEAM))
+    world = generate_map(maps_cfg, 0)
+    sim = dataclasses.replace(
+        cfg.sim, team_size=BENCH_TEAM,
+        episode=dataclasses.replace(cfg.sim.episode, max_steps=BENCH_STEPS, sigma_max=1e9))
+    env = TeamEnv(world, sim, record_slam=record)
+    goals = _goal_sequence(world, BENCH_TEAM, 200, np.random.default_rng(BENCH_SEED))
+    nxt = [0] * BENCH_TEAM
+    ready, _ = env.reset(seed=BENCH_SEED)
+    while True:
+        assign = {}
+        for r in ready:
+            assign[r] = goals[r, nxt[r]]
+            nxt[r] += 1
+        ready, term, trunc, _ = env.step(assign)
+        if term or trunc:
+            return env
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def rows(cfg: Config) -> list[tuple[str, float, str, str, str]]:
+    repeats = cfg.bench.repeats
+    out = []
+    envs = []
+    t_sim = _median_time(lambda: envs.append(run_episode(cfg)), repeats)
+    env = envs[-1]
+    steps = BENCH_TEAM * env.t
+    t_floor = _median_time(lambda: replay(env.slam.updates, env.slam_params), repeats)
+    out.append(("sim+SLAM episode", steps / t_sim, "robot-steps/s", ">= 1000", ""))
+    out.append(("SLAM-only floor (replay)", steps / t_floor, "robot-steps/s", "", ""))
+    out.append(("sim+SLAM / floor time", t_sim / t_floor, "x", "<= 3", ""))
+    out.append(("sim+SLAM per team step", 1e3 * t_sim / env.t, "ms", "", ""))
+
+    slam = env.slam
+    keys = [pose_key(r, i) for r in range(slam.n) for i in range(slam.n_poses[r])]
+    keys += [landmark_key(j) for j in sorted(slam.landmarks)]
+
+    def per_key():
+        for k in keys:
+            slam.isam.marginalCovariance(k)
+
+    def joint():
+        m = slam.marginals()
+        for k in keys:
+            m.marginalCovariance(k)
+
+    t_key = _median_time(per_key, repeats)
+    t_joint = _median_time(joint, repeats)
+    out.append((f"all {len(keys)} covariances, iSAM2 per key", 1e3 * t_key, "ms", "", ""))
+    out.append((f"all {len(keys)} covariances, joint Marginals", 1e3 * t_joint, "ms", "",
+                f"{t_joint / t_key:.2f}x the per-key time"))
+    return out
+
+
+def format_rows(rows_: list[tuple]) -> str:
+    lines = [f"{'benchmark':<44} {'value':>12} {'unit':<14} {'target':<8} note",
+             "-" * 92]
+    for name, value, unit, target, note in rows_:
+        lines.append(f"{name:<44} {value:>12.3f} {unit:<14} {target:<8} {note}")
+    return "\n".join(lines)
+
+
+def main(cfg: Config) -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    print(format_rows(rows(cfg)))
+    return 0

@@ -1,0 +1,21 @@
+import dataclasses
+
+import pytest
+
+from pipeline.config import load_config
+from pipeline.sim.world import generate_map
+
+
+@pytest.fixture(scope="session")
+def paper_cfg():
+    return load_config("paper")
+
+
+@pytest.fixture(scope="session")
+def paper_world(paper_cfg):
+    return generate_map(paper_cfg.maps, 0)
+
+
+def sim_with(sim, **episode):
+    """A SimConfig with episode fields replaced (e.g. sigma_max=1e9 to run to the step limit)."""
+    return dataclasses.replace(sim, episode=dataclasses.replace(sim.episode, **episode))

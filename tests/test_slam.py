@@ -1,0 +1,211 @@
+"""SLAM: drift statistics, covariances against gtsam.Marginals, information from factors."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from pipeline.mapping.slam import SlamParams, TeamSlam, landmark_key, pose_key
+from pipeline.sim.robot import NoiseSigmas, compose, move, odometry
+from tests.conftest import sim_with
+
+SIG = NoiseSigmas(0.05, np.deg2rad(0.5), 0.002, np.deg2rad(0.5), 0.1, 0.004)
+PARAMS = SlamParams(1e-4, 1e-6, 0.01, 1, "CHOLESKY")
+
+
+def _propagated_covariance(turns, sig):
+    """Linear propagation of dead-reckoning covariance, written independently of gtsam:
+    x_k = x_{k-1} (+) z_k with z_k = u_k + n_k, n_k ~ N(0, Q) in the body frame."""
+    Q = np.diag([sig.odom_xy ** 2, sig.odom_xy ** 2, sig.odom_theta ** 2])
+    P = np.zeros((3, 3))
+    x = np.zeros(3)
+    for turn in turns:
+        new = move(x, turn, 1.0)
+        u = np.array([np.cos(turn), np.sin(turn), turn])
+        c, s = np.cos(x[2]), np.sin(x[2])
+        F = np.array([[1, 0, -s * u[0] - c * u[1]], [0, 1, c * u[0] - s * u[1]], [0, 0, 1]])
+        G = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        P = F @ P @ F.T + G @ Q @ G.T
+        x = new
+    return P
+
+
+def test_odometry_drift_matches_the_noise_model():
+    """Empirical dead-reckoning error covariance after N steps over many seeded runs agrees with
+    the linear propagation of the noise model: each diagonal entry within 20 % (the standard error
+    of a variance from 600 runs is about 6 %, so 20 % is over 3 standard errors)."""
+    N, M = 40, 600
+    turns = np.deg2rad(np.r_[np.zeros(10), np.full(10, 10.0), np.zeros(20)])
+    rng = np.random.default_rng(123)
+    errs = []
+    for _ in range(M):
+        truth, est = np.zeros(3), np.zeros(3)
+        for turn in turns:
+            new = move(truth, turn, 1.0)
+            est = compose(est, odometry(truth, new, SIG, rng))
+            truth = new
+        e = est - truth
+        e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
+        errs.append(e)
+    emp = np.cov(np.array(errs).T)
+    pred = _propagated_covariance(turns, SIG)
+    np.testing.assert_allclose(np.diag(emp), np.diag(pred), rtol=0.2)
+    assert len(turns) == N
+
+
+def test_slam_odometry_covariance_equals_propagation():
+    turns = np.deg2rad(np.r_[np.zeros(5), np.full(10, 10.0)])
+    slam = TeamSlam(1, SIG, PARAMS)
+    truth = np.zeros(3)
+    slam.initialize(truth, np.array([], int), np.empty((0, 3)))
+    slam.update()
+    rng = np.random.default_rng(0)
+    for turn in turns:
+        new = move(truth, turn, 1.0)
+        slam.add_odometry(0, odometry(truth, new, SIG, rng))
+        slam.update()
+        truth = new
+    # the SLAM covariance is in the pose's body frame (gtsam convention); rotate to world
+    th = slam.current[0, 2]
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    world_cov = R @ slam.current_cov[0] @ R.T
+    np.testing.assert_allclose(world_cov, _propagated_covariance(turns, SIG), rtol=0.02,
+                               atol=1e-6)
+
+
+def _episode(paper_world, paper_cfg, steps=120, seed=3):
+    from pipeline.sim.episode import TeamEnv
+    env = TeamEnv(paper_world, sim_with(paper_cfg.sim, max_steps=steps, sigma_max=1e9))
+    rng = np.random.default_rng(seed)
+    ready, _ = env.reset(seed=seed)
+    while True:
+        goals = {r: env.world.starts[0, :2] + rng.uniform(-15, 15, 2).clip(-30, 30)
+                 for r in ready}
+        goals = {r: np.clip(g, 6, 74) for r, g in goals.items()}
+        ready, term, trunc, _ = env.step(goals)
+        if term or trunc:
+            return env
+
+
+def test_incremental_covariances_equal_gtsam_marginals(paper_world, paper_cfg):
+    """iSAM2's covariances are those of the graph linearised at iSAM2's linearisation point:
+    equal to gtsam.Marginals there to round-off, and within a few per cent of Marginals at the
+    current estimate (variables that moved less than the relinearisation threshold keep their
+    old linearisation)."""
+    env = _episode(paper_world, paper_cfg)
+    slam = env.slam
+    graph = slam.isam.getFactorsUnsafe()
+    at_lin = gtsam.Marginals(graph, slam.isam.getLinearizationPoint())
+    at_est = gtsam.Marginals(graph, slam.isam.calculateEstimate())
+
+    def check(ours, key):
+        scale = np.abs(ours).max()
+        np.testing.assert_allclose(ours, at_lin.marginalCovariance(key), rtol=0,
+                                   atol=1e-8 * scale)
+        np.testing.assert_allclose(ours, at_est.marginalCovariance(key), rtol=0,
+                                   atol=0.05 * scale)
+
+    for r in range(slam.n):
+        check(slam.current_cov[r], pose_key(r, slam.n_poses[r] - 1))
+        for i in (0, slam.n_poses[r] // 2):
+            check(slam.pose_covariance(r, i), pose_key(r, i))
+    assert slam.landmarks, "the episode should have mapped landmarks"
+    for j in slam.landmarks:
+        check(slam.landmark_covariance(j), landmark_key(j))
+
+
+def _chain(n_robots=1):
+    slam = TeamSlam(n_robots, SIG, PARAMS)
+    starts = np.array([[0.0, 0.0, 0.0], [0.0, 3.0, 0.0]])[:n_robots]
+    z = np.array([compose(np.zeros(3), s) for s in starts[1:]]).reshape(-1, 3)
+    slam.initialize(starts[0], np.arange(1, n_robots), z)
+    slam.update()
+    return slam
+
+
+def _drive(slam, robot, n, truth, rng):
+    for _ in range(n):
+        new = move(truth, 0.0, 1.0)
+        slam.add_odometry(robot, odometry(truth, new, SIG, rng))
+        truth = new
+    return truth
+
+
+def test_landmark_factor_reduces_uncertainty():
+    """A second observation of a known landmark from a later pose shrinks that pose's covariance."""
+    a, b = _chain(), _chain()
+    for slam in (a, b):
+        _drive(slam, 0, 20, np.zeros(3), np.random.default_rng(1))
+        slam.update()
+    for slam in (a, b):  # both see a landmark from here...
+        slam.add_landmarks(0, np.array([0]), np.array([0.3]), np.array([4.0]))
+        slam.update()
+        _drive(slam, 0, 5, np.array([20.0, 0.0, 0.0]), np.random.default_rng(2))
+        slam.update()
+    # ... and only b sees it again five steps later
+    b.add_landmarks(0, np.array([0]), np.array([0.3 + 0.9]), np.array([2.0]))
+    b.update()
+    assert np.trace(b.current_cov[0]) < 0.98 * np.trace(a.current_cov[0])
+
+
+def test_rendezvous_factor_reduces_uncertainty():
+    out = []
+    for with_rdv in (False, True):
+        slam = _chain(2)
+        rng = np.random.default_rng(4)
+        t0, t1 = np.zeros(3), np.array([0.0, 3.0, 0.0])
+        for _ in range(15):
+            n0, n1 = move(t0, 0.0, 1.0), move(t1, 0.0, 1.0)
+            slam.add_odometry(0, odometry(t0, n0, SIG, rng))
+            slam.add_odometry(1, odometry(t1, n1, SIG, rng))
+            t0, t1 = n0, n1
+        slam.update()
+        before = np.trace(slam.current_cov[1])
+        if with_rdv:
+            slam.add_rendezvous(0, 1, compose(np.zeros(3), np.array([0.0, 3.0, 0.0])))
+            slam.update()
+        out.append(np.trace(slam.current_cov[1]))
+    assert out[1] < 0.95 * out[0], (before, out)
+
+
+def test_revisiting_a_landmark_after_a_loop_reduces_pose_covariance():
+    """Observe a landmark, drive a square loop out of its sight, see it again."""
+    slam = _chain()
+    rng = np.random.default_rng(5)
+    truth = np.zeros(3)
+    lm = np.array([2.0, -3.0])
+
+    def observe():
+        d = lm - truth[:2]
+        b = np.arctan2(d[1], d[0]) - truth[2]
+        slam.add_landmarks(0, np.array([0]), np.array([b]), np.array([np.hypot(*d)]))
+
+    observe()
+    slam.update()
+    for side in range(4):
+        for _ in range(12):
+            new = move(truth, 0.0, 1.0)
+            slam.add_odometry(0, odometry(truth, new, SIG, rng))
+            truth = new
+            slam.update()
+        for _ in range(6):  # turn 90 degrees in place, 15 degrees a step
+            new = move(truth, np.deg2rad(15.0), 0.0)
+            slam.add_odometry(0, odometry(truth, new, SIG, rng))
+            truth = new
+            slam.update()
+    before = np.trace(slam.current_cov[0])
+    assert np.hypot(*(truth[:2] - np.zeros(2))) < 1e-6
+    observe()
+    slam.update()
+    after = np.trace(slam.current_cov[0])
+    assert after < 0.5 * before, (before, after)
+
+
+@pytest.mark.parametrize("factorization", ["CHOLESKY", "QR"])
+def test_factorizations_agree(paper_world, paper_cfg, factorization):
+    import dataclasses
+    sim = dataclasses.replace(paper_cfg.sim, slam=dataclasses.replace(
+        paper_cfg.sim.slam, factorization=factorization))
+    cfg = dataclasses.replace(paper_cfg, sim=sim)
+    env = _episode(paper_world, cfg, steps=60)
+    ref = _episode(paper_world, paper_cfg, steps=60)
+    np.testing.assert_allclose(env.slam.current, ref.slam.current, atol=1e-6)
