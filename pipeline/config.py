@@ -165,6 +165,39 @@ class EpisodeConfig:
 
 
 @dataclass
+class MappingConfig:
+    # Virtual-map cell side, m (predecessor: 2 m).
+    cell: float = spec(2.0, gt=0.0)
+    # Prior sigma of a never-observed virtual landmark, m (predecessor: 1.2 m).
+    prior_sigma: float = spec(1.2, gt=0.0)
+    # A keyframe's covariance trace must move by this fraction since it was folded in before the
+    # cells it observed are re-folded ("changed materially"). Ours: 10 %, below what a loop
+    # closure or rendezvous does (typically -30 % and more) and above relinearisation noise.
+    refresh_rtol: float = spec(0.1, ge=0.0)
+    # Every k-th pose of a robot is a keyframe: it feeds the covariance layer and enters the
+    # exploration graph as a historical pose (every pose feeds the occupancy layer). Ours: 5,
+    # chosen by measurement (README, "Keyframes"): graph and covariances stay within budget
+    # late in an episode, and a 7.5 m sensor still sees each cell from several keyframes.
+    keyframe_every: int = spec(5, ge=1)
+
+
+@dataclass
+class FrontierConfig:
+    # Exploration frontiers: border cells (explored, free, next to unexplored) grouped in blocks
+    # of `cluster_cells` x `cluster_cells` cells, one per block, the `max_exploration` nearest kept.
+    cluster_cells: int = spec(4, ge=1)
+    max_exploration: int = spec(8, ge=1)
+    # Revisiting frontiers: a free point `revisit_distance` m from a known landmark (well inside
+    # sonar range), for the `max_revisit` landmarks nearest the robot.
+    revisit_distance: float = spec(3.0, gt=0.0)
+    max_revisit: int = spec(6, ge=0)
+    # Clearance a frontier keeps from any known landmark's surface, m, and the smallest distance
+    # from the deciding robot (closer goals would be reached at once), m.
+    clearance: float = spec(1.0, ge=0.0)
+    min_distance: float = spec(2.0, ge=0.0)
+
+
+@dataclass
 class SimConfig:
     # Paper's predecessor: 3 robots; the starts stored per map bound it (maps.robots).
     team_size: int = spec(3, ge=1, le=8)
@@ -176,6 +209,8 @@ class SimConfig:
     apf: ApfConfig = field(default_factory=ApfConfig)
     comms: CommsConfig = field(default_factory=CommsConfig)
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    frontiers: FrontierConfig = field(default_factory=FrontierConfig)
 
 
 # --------------------------------------------------------------------------------------------------

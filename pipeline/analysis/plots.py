@@ -6,6 +6,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import EllipseCollection  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 STYLE = {
@@ -57,5 +59,57 @@ def map_grid(specs, cols: int = 5):
             ax.axis("off")
         for ax, spec in zip(axes.flat, specs):
             draw_map(ax, spec, title=f"map {spec.index}")
+        fig.tight_layout()
+    return fig
+
+
+def covariance_ellipses(cov: np.ndarray, scale: float = 1.0):
+    """(widths, heights, angles in degrees) of the `scale`-sigma ellipses of (K, 2, 2) covariances."""
+    vals, vecs = np.linalg.eigh(cov)
+    vals = np.maximum(vals, 0.0)
+    widths = 2.0 * scale * np.sqrt(vals[:, 1])
+    heights = 2.0 * scale * np.sqrt(vals[:, 0])
+    angles = np.degrees(np.arctan2(vecs[:, 1, 1], vecs[:, 0, 1]))
+    return widths, heights, angles
+
+
+def draw_virtual_map(ax, vm, landmarks=None, trajectories=(), current=None, goal=None,
+                     title=None, ellipse_scale: float = 1.0) -> None:
+    """A virtual map in the style of the paper's Fig. 3/5: explored cells white, unexplored grey,
+    the covariance ellipse of every cell in grey, landmarks as black crosses, each robot's
+    trajectory, the current pose as a black star and the chosen goal as a red star."""
+    n, c = vm.nx, vm.p.cell
+    explored = vm.explored().reshape(n, n)
+    ax.imshow(np.where(explored, 1.0, 0.78).T, origin="lower", cmap="gray", vmin=0, vmax=1,
+              extent=(0, n * c, 0, n * c), interpolation="nearest")
+    w, h, a = covariance_ellipses(vm.covariances(), ellipse_scale)
+    ax.add_collection(EllipseCollection(w, h, a, units="xy", offsets=vm.centres,
+                                        offset_transform=ax.transData, facecolors="none",
+                                        edgecolors="0.45", linewidths=0.4))
+    for r, traj in enumerate(trajectories):
+        traj = np.asarray(traj)
+        if len(traj):
+            ax.plot(traj[:, 0], traj[:, 1], "-", lw=0.8, color=ROBOT_COLOURS[r % 8],
+                    label=f"robot {r}")
+    if landmarks is not None and len(landmarks):
+        ax.plot(landmarks[:, 0], landmarks[:, 1], "kx", ms=4, mew=1.0, label="landmarks")
+    if current is not None:
+        ax.plot(current[0], current[1], "k*", ms=9, label="robot")
+    if goal is not None:
+        ax.plot(goal[0], goal[1], "r*", ms=9, label="goal")
+    ax.set_xlim(0, n * c)
+    ax.set_ylim(0, n * c)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    if title:
+        ax.set_title(title)
+
+
+def virtual_map_figure(vm, landmarks=None, trajectories=(), current=None, goal=None,
+                       title=None):
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(3.4, 3.4))
+        draw_virtual_map(ax, vm, landmarks, trajectories, current, goal, title)
         fig.tight_layout()
     return fig

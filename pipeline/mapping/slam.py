@@ -35,6 +35,24 @@ def landmark_key(j: int) -> int:
     return L(j)
 
 
+INDEX_BITS = 56  # a gtsam Symbol key is (character << 56) | index
+
+
+def pose_keys(robot: int, indices) -> list[int]:
+    """`pose_key` for many indices of one robot at once."""
+    base = ord(ROBOT_CHARS[robot]) << INDEX_BITS
+    return [base | int(i) for i in indices]
+
+
+def decode_pose_keys(keys) -> tuple[np.ndarray, np.ndarray]:
+    """(robots, indices) of pose keys."""
+    k = np.asarray(keys, dtype=np.uint64)
+    chars = (k >> np.uint64(INDEX_BITS)).astype(int)
+    lut = np.full(256, -1)
+    lut[[ord(c) for c in ROBOT_CHARS]] = np.arange(MAX_ROBOTS)
+    return lut[chars], (k & np.uint64((1 << INDEX_BITS) - 1)).astype(int)
+
+
 @dataclass(frozen=True)
 class SlamParams:
     prior_xy: float              # m, robot 0's first pose
@@ -92,6 +110,8 @@ class TeamSlam:
             [] if record else None)            # for replaying the same factors (benchmarks)
         self._graph = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
+        self.version = 0                        # number of updates so far
+        self._estimate_cache: tuple[int, tuple] | None = None
 
     # -- building the graph ----------------------------------------------------------------------
     def initialize(self, start0: np.ndarray, observed: np.ndarray, z: np.ndarray) -> None:
@@ -150,6 +170,7 @@ class TeamSlam:
         if self.updates is not None:
             self.updates.append((self._graph, self._values))
         self.isam.update(self._graph, self._values)
+        self.version += 1
         self._graph = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
         for r in range(self.n):
@@ -160,7 +181,10 @@ class TeamSlam:
 
     # -- reading the solution --------------------------------------------------------------------
     def estimate(self) -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
-        """All pose estimates, per robot (n_i, 3), and landmark estimates {id: (2,)}."""
+        """All pose estimates, per robot (n_i, 3), and landmark estimates {id: (2,)}; computed
+        once per update."""
+        if self._estimate_cache is not None and self._estimate_cache[0] == self.version:
+            return self._estimate_cache[1]
         values = self.isam.calculateEstimate()
         poses = gtsam.utilities.extractPose2(values)  # sorted by key: robot-major, then index
         out, row = [], 0
@@ -169,7 +193,11 @@ class TeamSlam:
             row += self.n_poses[r]
         pts = gtsam.utilities.extractPoint2(values)
         lms = {j: pts[i] for i, j in enumerate(sorted(self.landmarks))}
+        self._estimate_cache = (self.version, (out, lms))
         return out, lms
+
+    def covariance(self, key: int) -> np.ndarray:
+        return self.isam.marginalCovariance(key)
 
     def pose_covariance(self, robot: int, index: int) -> np.ndarray:
         return self.isam.marginalCovariance(pose_key(robot, index))

@@ -16,7 +16,9 @@ Local minima are handled by the caller's progress monitor (`ProgressMonitor`): a
 distance to its goal has not improved by `progress_min` within `stuck_steps` steps is "stuck".
 """
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -43,31 +45,34 @@ def _repulsion(rho: np.ndarray, rho0: float, k: float) -> np.ndarray:
     return np.where(rho < rho0, u, 0.0)
 
 
-def potential(points: np.ndarray, goal: np.ndarray, landmarks: np.ndarray, radius: float,
-              size: float, others: np.ndarray, p: ApfParams) -> np.ndarray:
-    """U at each of `points` (K, 2)."""
-    u = p.attraction * np.linalg.norm(points - goal, axis=1)
+@lru_cache(maxsize=32)
+def _turns(max_turn: float, candidates: int) -> np.ndarray:
+    return np.linspace(-max_turn, max_turn, candidates)
+
+
+def _score(points: np.ndarray, goal: np.ndarray, landmarks: np.ndarray, radius: float,
+           size: float, others: np.ndarray, p: ApfParams) -> tuple[np.ndarray, np.ndarray]:
+    """(potential U, safe) at each of `points` (K, 2); obstacles beyond every influence and safety
+    distance of all points should be left out by the caller (they contribute nothing)."""
+    u = p.attraction * np.hypot(points[:, 0] - goal[0], points[:, 1] - goal[1])
+    safe = np.all((points >= p.safety_margin) & (points <= size - p.safety_margin), axis=1)
     if len(landmarks):
-        rho = np.linalg.norm(points[:, None, :] - landmarks[None], axis=-1) - radius
+        rho = np.hypot(points[:, None, 0] - landmarks[None, :, 0],
+                       points[:, None, 1] - landmarks[None, :, 1]) - radius
         u = u + _repulsion(rho, p.influence, p.repulsion).sum(axis=1)
+        safe &= rho.min(axis=1) >= p.safety_margin
     walls = np.concatenate([points, size - points], axis=1)  # distance to the 4 walls
     u = u + _repulsion(walls, p.wall_influence, p.repulsion).sum(axis=1)
     if len(others):
-        d = np.linalg.norm(points[:, None, :] - others[None], axis=-1)
+        d = np.hypot(points[:, None, 0] - others[None, :, 0], points[:, None, 1] - others[None, :, 1])
         u = u + _repulsion(d, p.robot_influence, p.repulsion).sum(axis=1)
-    return u
+        safe &= d.min(axis=1) >= p.robot_clearance
+    return u, safe
 
 
-def is_safe(points: np.ndarray, landmarks: np.ndarray, radius: float, size: float,
-            others: np.ndarray, p: ApfParams) -> np.ndarray:
-    ok = np.all((points >= p.safety_margin) & (points <= size - p.safety_margin), axis=1)
-    if len(landmarks):
-        rho = np.linalg.norm(points[:, None, :] - landmarks[None], axis=-1) - radius
-        ok &= rho.min(axis=1) >= p.safety_margin
-    if len(others):
-        d = np.linalg.norm(points[:, None, :] - others[None], axis=-1)
-        ok &= d.min(axis=1) >= p.robot_clearance
-    return ok
+def potential(points, goal, landmarks, radius, size, others, p: ApfParams) -> np.ndarray:
+    """U at each of `points` (K, 2)."""
+    return _score(np.asarray(points, float), goal, landmarks, radius, size, others, p)[0]
 
 
 def plan(pose: np.ndarray, goal: np.ndarray, landmarks: np.ndarray, radius: float, size: float,
@@ -77,17 +82,31 @@ def plan(pose: np.ndarray, goal: np.ndarray, landmarks: np.ndarray, radius: floa
     `others` are the teammates' positions (k, 2). The turn is within [-max_turn, max_turn] and the
     distance is `step_length`, or 0 when the robot must turn in place.
     """
-    turns = np.linspace(-p.max_turn, p.max_turn, p.candidates)
+    turns = _turns(p.max_turn, p.candidates)
     th = pose[2] + turns
-    pts = pose[:2] + p.step_length * np.column_stack([np.cos(th), np.sin(th)])
-    u = potential(pts, goal, landmarks, radius, size, others, p)
-    safe = is_safe(pts, landmarks, radius, size, others, p)
+    pts = np.column_stack([pose[0] + p.step_length * np.cos(th),
+                           pose[1] + p.step_length * np.sin(th)])
+    # only obstacles that can matter after one step enter the vectorised scoring
+    reach = p.step_length + radius + max(p.influence, p.safety_margin)
+    if len(landmarks):
+        near = np.hypot(landmarks[:, 0] - pose[0], landmarks[:, 1] - pose[1]) < reach
+        landmarks = landmarks[near]
+    if len(others):
+        near = np.hypot(others[:, 0] - pose[0], others[:, 1] - pose[1]) < (
+            p.step_length + max(p.robot_influence, p.robot_clearance))
+        others = others[near]
+    u, safe = _score(pts, goal, landmarks, radius, size, others, p)
     if safe.any():
         i = int(np.argmin(np.where(safe, u, np.inf)))
         return float(turns[i]), p.step_length
-    # Every move is blocked: turn in place toward the heading of the steepest descent.
-    want = np.arctan2(goal[1] - pose[1], goal[0] - pose[0])
+    # Every move is blocked: turn in place toward the goal.
+    want = math.atan2(goal[1] - pose[1], goal[0] - pose[0])
     return float(np.sign(wrap(want - pose[2])) or 1.0) * p.max_turn, 0.0
+
+
+def is_safe(points, landmarks, radius, size, others, p: ApfParams) -> np.ndarray:
+    """Whether each of `points` (K, 2) keeps the safety margins."""
+    return _score(np.asarray(points, float), np.zeros(2), landmarks, radius, size, others, p)[1]
 
 
 class ProgressMonitor:

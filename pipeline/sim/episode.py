@@ -10,9 +10,10 @@ Gymnasium-like shape, at the level of goal decisions:
 
 `step` advances the whole team one step at a time until some robot reaches its goal or is stuck,
 or the episode ends, and returns the robots that now need a decision. The episode is *terminated*
-when the SLAM RMSE of some robot's local map exceeds sigma_max (checked at every event and every
-`CHECK_EVERY` steps) or when the `done` hook says so (the exploration-ratio end, which the virtual
-map supplies), and *truncated* when the robots have moved `max_steps` steps.
+when the SLAM RMSE of some robot's local map exceeds sigma_max, or the team's exploration ratio
+reaches eta_min (both checked at every event and every `CHECK_EVERY` steps), and *truncated* when
+the robots have moved `max_steps` steps. `observe(r)` gives robot r's decision state: its
+exploration graph (`pipeline.mapping.graph`), built from what robot r knows.
 
 How a robot moves: it believes it is at its SLAM estimate, so it steers toward its goal from its
 estimated pose; the command is executed by the true robot among the true obstacles (the APF's
@@ -27,7 +28,11 @@ from typing import Callable
 import numpy as np
 
 from pipeline.config import SimConfig
-from pipeline.mapping.slam import SlamParams, TeamSlam, rmse
+from pipeline.mapping.frontiers import FrontierParams, Frontiers, find_frontiers
+from pipeline.mapping.graph import GraphInput, build_graph
+from pipeline.mapping.slam import (SlamParams, TeamSlam, decode_pose_keys, landmark_key, pose_key,
+                                   pose_keys, rmse)
+from pipeline.mapping.virtual_map import VirtualMap, VirtualMapParams
 from pipeline.sim import apf
 from pipeline.sim.comms import CommParams, Comms
 from pipeline.sim.robot import NoiseSigmas, between1, move, odometry, rendezvous, sonar
@@ -74,6 +79,30 @@ def sim_params(sim: SimConfig):
     return sig, slam, planner, comms
 
 
+def mapping_params(sim: SimConfig, world: MapSpec) -> tuple[VirtualMapParams, FrontierParams]:
+    m, f = sim.mapping, sim.frontiers
+    vm = VirtualMapParams(size=world.size, cell=m.cell, sensor_range=sim.sonar.max_range,
+                          prior_sigma=m.prior_sigma, sigma_range=sim.sonar.sigma_range,
+                          sigma_bearing=np.deg2rad(sim.sonar.sigma_bearing_deg),
+                          landmark_radius=world.landmark_radius, refresh_rtol=m.refresh_rtol)
+    fr = FrontierParams(boundary_band=world.boundary_band, landmark_radius=world.landmark_radius,
+                        clearance=f.clearance, min_distance=f.min_distance,
+                        cluster_cells=f.cluster_cells, max_exploration=f.max_exploration,
+                        revisit_distance=f.revisit_distance, max_revisit=f.max_revisit)
+    return vm, fr
+
+
+@dataclass
+class Observation:
+    """The state of one robot's decision: its exploration graph and what the graph was made of."""
+    robot: int
+    graph: "object"            # torch_geometric.data.Data
+    frontiers: Frontiers
+    pose: np.ndarray           # (3,) current pose estimate
+    pose_cov: np.ndarray       # (3, 3) its marginal covariance (body frame)
+    eta: float                 # exploration ratio of the robot's virtual map
+
+
 class TeamEnv:
     def __init__(self, world: MapSpec, sim: SimConfig, team_size: int | None = None,
                  record_slam: bool = False):
@@ -85,6 +114,8 @@ class TeamEnv:
                              f"{len(world.starts)} starts")
         self.sig, self.slam_params, self.apf, self.comm_params = sim_params(sim)
         self.record_slam = record_slam
+        self.vm_params, self.frontier_params = mapping_params(sim, world)
+        self.keyframe_every = sim.mapping.keyframe_every
         self.done_hook: Callable[["TeamEnv"], bool] | None = None
         self.step_hook: Callable[["TeamEnv"], None] | None = None
 
@@ -107,13 +138,23 @@ class TeamEnv:
                          for _ in range(n)]
         self.seen = np.zeros((n, L), bool)     # landmarks each robot observed itself
         self.known_lm = np.zeros((n, L), bool)  # own + relayed by teammates
+        self.landmark_xy = np.full((L, 2), np.nan)  # newest estimate of each mapped landmark
+        self.lm_obs = [([], []) for _ in range(n)]   # per robot: (pose indices, landmark ids)
         self.slam = TeamSlam(n, self.sig, self.slam_params, record=self.record_slam)
         ids, z = rendezvous(self.truth[:, 0], np.inf, self.sig, self.rng_rdv[0], observer=0)
         self.slam.initialize(self.truth[0, 0], ids, z)
         for r in range(n):
             self._sense_landmarks(r)
+        self.team_map = VirtualMap(self.vm_params)
+        self.maps = ([self.team_map] * n if self.comm_params.perfect
+                     else [VirtualMap(self.vm_params) for _ in range(n)])
+        self.ingested = np.zeros((n, n), int)  # poses of robot s folded into robot r's map
+        self.material_step = 0                 # last step whose update shrank a pose materially
+        self._cov_cache: dict[int, np.ndarray] = {}
+        self._cov_cache_step = 0
         self.slam.update()
         self._broadcast()
+        self._update_maps(prev_trace=None)
         self.terminated = self.truncated = False
         self.why = ""
         ready = list(range(n))
@@ -174,24 +215,32 @@ class TeamEnv:
         self.truth[:, t] = pos
         for r in range(self.n):
             self._sense_landmarks(r)
-        every = self.cfg.rendezvous.interval
-        for a in range(self.n):
-            ids, z = rendezvous(pos, self.cfg.rendezvous.max_range, self.sig, self.rng_rdv[a], a)
-            if t % every == 0:
+        if t % self.cfg.rendezvous.interval == 0:
+            for a in range(self.n - 1):
+                ids, z = rendezvous(pos, self.cfg.rendezvous.max_range, self.sig,
+                                    self.rng_rdv[a], a)
                 for b, zb in zip(ids.tolist(), z):
-                    if b > a:  # one factor per pair
+                    if b > a:  # one factor per pair, from the lower-numbered robot
                         self.slam.add_rendezvous(a, b, zb)
+        prev_trace = np.einsum("kii->k", self.slam.current_cov)
         self.slam.update()
         self._broadcast()
+        self._update_maps(prev_trace)
 
     def _sense_landmarks(self, r: int) -> None:
         pose = self.truth[r, self.t]
         ids, b, rng_m = sonar(pose, self.world.landmarks, self.cfg.sonar.max_range, self.sig,
                               self.rng_sonar[r])
         if len(ids):
+            new = [j for j in ids.tolist() if j not in self.slam.landmarks]
             self.slam.add_landmarks(r, ids, b, rng_m)
+            for j in new:  # the initial guess, until a decision-time estimate refines it
+                self.landmark_xy[j] = self.slam._values.atPoint2(landmark_key(j))
             self.seen[r, ids] = True
             self.known_lm[r, ids] = True
+            pose_idx, lm_ids = self.lm_obs[r]
+            pose_idx.extend([self.slam.n_poses[r] - 1] * len(ids))
+            lm_ids.extend(ids.tolist())
 
     def _broadcast(self) -> None:
         payloads = [Snapshot(self.slam.n_poses[r], self.known_lm[r].copy(), self.goals[r].copy())
@@ -200,6 +249,126 @@ class TeamEnv:
         for r in range(self.n):
             for msg in self.comms.known(r).values():
                 self.known_lm[r] |= msg.payload.landmarks
+
+    # -- virtual maps ----------------------------------------------------------------------------
+    def _update_maps(self, prev_trace) -> None:
+        """Fold this step's poses into the virtual maps (occupancy: every pose; covariance:
+        keyframes), and note whether this update shrank some pose's covariance materially."""
+        slam, k = self.slam, self.keyframe_every
+        trace = np.einsum("kii->k", slam.current_cov)
+        if prev_trace is not None and np.any(trace < (1 - self.vm_params.refresh_rtol) * prev_trace):
+            self.material_step = self.t
+        lm_all = self.landmark_xy[np.isfinite(self.landmark_xy[:, 0])]
+        for r in range(self.n):
+            i = slam.n_poses[r] - 1
+            self.team_map.observe_occupancy(slam.current[r], lm_all)
+            if i % k == 0:
+                self.team_map.observe_covariance(pose_key(r, i), slam.current[r],
+                                                 slam.current_cov[r])
+        if self.comm_params.perfect:
+            self.ingested[:] = np.array(slam.n_poses)[None, :]
+            return
+        for r in range(self.n):
+            known = self.local_map(r)
+            lm_r = self.landmark_xy[known.landmarks & np.isfinite(self.landmark_xy[:, 0])]
+            for s in range(self.n):
+                lo, hi = self.ingested[r, s], known.n_poses[s]
+                for i in range(lo, hi):
+                    key = pose_key(s, i)
+                    if s == r and i == hi - 1:
+                        pose, cov = slam.current[s], slam.current_cov[s]
+                    else:
+                        p = slam.isam.calculateEstimatePose2(key)
+                        pose = np.array([p.x(), p.y(), p.theta()])
+                        cov = slam.covariance(key) if i % k == 0 else None
+                    self.maps[r].observe_occupancy(pose, lm_r)
+                    if i % k == 0:
+                        self.maps[r].observe_covariance(key, pose, cov)
+                self.ingested[r, s] = max(lo, hi)
+
+    def _covariances(self, keys: list[int]) -> np.ndarray:
+        """Marginal covariances (k, d, d) of `keys` (all poses or all landmarks), cached between
+        material updates: odometry steps and new landmarks leave the marginals of existing
+        variables unchanged, and smaller information gains are below the refresh threshold."""
+        if self.material_step > self._cov_cache_step:
+            self._cov_cache = {}
+        self._cov_cache_step = self.t
+        cache, slam = self._cov_cache, self.slam
+        out = []
+        for key in keys:
+            c = cache.get(key)
+            if c is None:
+                c = cache[key] = slam.covariance(key)
+            out.append(c)
+        return np.array(out)
+
+    def observe(self, r: int) -> Observation:
+        """The exploration graph of robot r's decision, from what robot r knows."""
+        slam, k = self.slam, self.keyframe_every
+        poses, lms = slam.estimate()
+        for j, xy in lms.items():
+            self.landmark_xy[j] = xy
+        local = self.local_map(r)
+        # historical poses: keyframes of every robot r knows; a teammate's newest known pose too;
+        # r's own newest pose is the current-pose vertex
+        rows_of = []
+        for s in range(self.n):
+            n_known = int(local.n_poses[s])
+            rows = np.arange(0, n_known, k)
+            if s == r:
+                rows = rows[rows != n_known - 1]
+            elif n_known and rows[-1] != n_known - 1:
+                rows = np.r_[rows, n_known - 1]
+            rows_of.append(rows)
+        traj_idx = [s for s in range(self.n) if len(rows_of[s])]
+        lm_ids = np.flatnonzero(local.landmarks & np.isfinite(self.landmark_xy[:, 0]))
+        lm_xy = self.landmark_xy[lm_ids]
+
+        # covariances: the virtual map's observers, the graph's poses, the landmarks
+        vm = self.maps[r]
+        flat = np.concatenate(poses)
+        start = np.cumsum([0] + [len(p) for p in poses])
+        obs_robot, obs_index = decode_pose_keys(vm.observers)
+        obs_cov = self._covariances(vm.observers)
+        vm.refresh(flat[start[obs_robot] + obs_index], obs_cov)
+        graph_keys = [pose_keys(s, rows_of[s]) for s in traj_idx]
+        traces = [np.einsum("kii->k", self._covariances(ks)) if ks else np.empty(0)
+                  for ks in graph_keys]
+        lm_cov = self._covariances([landmark_key(j) for j in lm_ids.tolist()])
+        fr = find_frontiers(vm, slam.current[r], lm_ids, lm_xy, local.goals,
+                            self.frontier_params)
+
+        # pose-landmark edges: each observation linked to the nearest keyframe row kept
+        pl = []
+        row_lm = np.full(len(local.landmarks), -1)
+        row_lm[lm_ids] = np.arange(len(lm_ids))
+        for t_i, s in enumerate(traj_idx):
+            pidx, lid = (np.asarray(a, int) for a in self.lm_obs[s])
+            ok = (pidx < local.n_poses[s]) & (row_lm[lid] >= 0) if len(pidx) else pidx > 0
+            if not ok.any():
+                continue
+            rows = rows_of[s]
+            near = np.clip(np.searchsorted(rows, pidx[ok]), 1, len(rows) - 1) if len(rows) > 1 \
+                else np.zeros(ok.sum(), int)
+            if len(rows) > 1:
+                near = np.where(np.abs(rows[near - 1] - pidx[ok]) <= np.abs(rows[near] - pidx[ok]),
+                                near - 1, near)
+            pairs = np.unique(np.column_stack([near, row_lm[lid[ok]]]), axis=0)
+            pl.append(np.column_stack([np.full(len(pairs), t_i), pairs]))
+        gi = GraphInput(
+            current=slam.current[r], current_trace=float(np.trace(slam.current_cov[r])),
+            trajectories=[poses[s][rows_of[s], :2] for s in traj_idx], traces=traces,
+            own=traj_idx.index(r) if r in traj_idx else -1,
+            landmark_ids=lm_ids, landmark_xy=lm_xy,
+            landmark_trace=np.einsum("kii->k", lm_cov) if len(lm_ids) else np.empty(0),
+            pose_landmark=np.concatenate(pl) if pl else np.empty((0, 3), int), frontiers=fr)
+        return Observation(robot=r, graph=build_graph(gi), frontiers=fr,
+                           pose=slam.current[r].copy(), pose_cov=slam.current_cov[r].copy(),
+                           eta=vm.exploration_ratio())
+
+    def exploration_ratio(self) -> float:
+        """The team's exploration ratio (all robots' poses on one map)."""
+        return self.team_map.exploration_ratio()
 
     def _goal_distance(self, r: int) -> float:
         c, g = self.slam.current[r], self.goals[r]
@@ -244,8 +413,10 @@ class TeamEnv:
         self.last_errors = self.errors()
         if (self.last_errors["sigma"] > self.cfg.episode.sigma_max).any():
             self.terminated, self.why = True, "sigma_max"
-        elif self.done_hook is not None and self.done_hook(self):
+        elif self.exploration_ratio() >= self.cfg.episode.eta_min:
             self.terminated, self.why = True, "explored"
+        elif self.done_hook is not None and self.done_hook(self):
+            self.terminated, self.why = True, "done_hook"
 
     def _info(self, events: dict) -> dict:
         return {"t": self.t, "events": events, "why": self.why, "distance": self.distance.copy()}

@@ -1,11 +1,15 @@
 """`make bench`: the performance benchmark, every ratio measured in one run.
 
-Rows (name, value, unit, reference, ratio):
+Rows (name, value, unit, target, note):
   - simulator + SLAM: robot-steps per second of a 3-robot, 300-step episode on paper map 0 with a
     fixed goal sequence, beside the SLAM-only floor (the same factors replayed into a bare iSAM2)
-    measured in the same run; the ratio is our time over the floor's.
+    measured in the same run; the ratio is our time over the floor's. The virtual-map update,
+    timed separately in the same episode, is not part of this row.
   - covariances at decision time for every pose and landmark of that episode's final graph: one
     `marginalCovariance` per variable from iSAM2, against a joint `gtsam.Marginals`.
+  - virtual-map update per team step, and the exploration graph (with its covariances, virtual-map
+    refresh and frontiers) per decision, on a nearest-frontier episode of paper map 0, decisions
+    between steps 100 and 200 (the mid-episode state).
 
 Everything runs on one thread: torch is set to one thread and the gtsam wheel has no TBB.
 """
@@ -40,15 +44,54 @@ def _goal_sequence(world, n_robots: int, count: int, rng: np.random.Generator) -
     return goals
 
 
-def run_episode(cfg: Config, record: bool = True):
-    """A 3-robot, 300-step episode on paper map 0 with a fixed goal sequence; returns the env."""
+def _bench_env(cfg: Config, record: bool) -> TeamEnv:
     maps_cfg = dataclasses.replace(cfg.maps, robots=max(cfg.maps.robots, BENCH_TEAM))
     world = generate_map(maps_cfg, 0)
     sim = dataclasses.replace(
         cfg.sim, team_size=BENCH_TEAM,
-        episode=dataclasses.replace(cfg.sim.episode, max_steps=BENCH_STEPS, sigma_max=1e9))
+        episode=dataclasses.replace(cfg.sim.episode, max_steps=BENCH_STEPS, sigma_max=1e9,
+                                    eta_min=1.0))
     env = TeamEnv(world, sim, record_slam=record)
-    goals = _goal_sequence(world, BENCH_TEAM, 200, np.random.default_rng(BENCH_SEED))
+    env.map_seconds = []
+    update = env._update_maps
+
+    def timed(prev_trace):
+        t0 = time.perf_counter()
+        update(prev_trace)
+        env.map_seconds.append(time.perf_counter() - t0)
+
+    env._update_maps = timed
+    return env
+
+
+def nearest_exploration_frontier(obs) -> np.ndarray:
+    ex = obs.frontiers.kind == 0
+    xy = obs.frontiers.xy[ex] if ex.any() else obs.frontiers.xy
+    return xy[np.argmin(np.linalg.norm(xy - obs.pose[:2], axis=1))]
+
+
+def run_nf_episode(cfg: Config):
+    """Nearest-frontier episode on paper map 0; (env, observe seconds of mid-episode decisions)."""
+    env = _bench_env(cfg, record=False)
+    ready, _ = env.reset(seed=BENCH_SEED)
+    seconds = []
+    while True:
+        goals = {}
+        for r in ready:
+            t0 = time.perf_counter()
+            obs = env.observe(r)
+            if 100 <= env.t <= 200:
+                seconds.append(time.perf_counter() - t0)
+            goals[r] = nearest_exploration_frontier(obs)
+        ready, term, trunc, _ = env.step(goals)
+        if term or trunc:
+            return env, seconds
+
+
+def run_episode(cfg: Config, record: bool = True):
+    """A 3-robot, 300-step episode on paper map 0 with a fixed goal sequence; returns the env."""
+    env = _bench_env(cfg, record)
+    goals = _goal_sequence(env.world, BENCH_TEAM, 200, np.random.default_rng(BENCH_SEED))
     nxt = [0] * BENCH_TEAM
     ready, _ = env.reset(seed=BENCH_SEED)
     while True:
@@ -74,8 +117,10 @@ def rows(cfg: Config) -> list[tuple[str, float, str, str, str]]:
     repeats = cfg.bench.repeats
     out = []
     envs = []
-    t_sim = _median_time(lambda: envs.append(run_episode(cfg)), repeats)
+    t_all = _median_time(lambda: envs.append(run_episode(cfg)), repeats)
     env = envs[-1]
+    t_maps = statistics.median([sum(e.map_seconds) for e in envs])
+    t_sim = t_all - t_maps
     steps = BENCH_TEAM * env.t
     t_floor = _median_time(lambda: replay(env.slam.updates, env.slam_params), repeats)
     out.append(("sim+SLAM episode", steps / t_sim, "robot-steps/s", ">= 1000", ""))
@@ -101,6 +146,14 @@ def rows(cfg: Config) -> list[tuple[str, float, str, str, str]]:
     out.append((f"all {len(keys)} covariances, iSAM2 per key", 1e3 * t_key, "ms", "", ""))
     out.append((f"all {len(keys)} covariances, joint Marginals", 1e3 * t_joint, "ms", "",
                 f"{t_joint / t_key:.2f}x the per-key time"))
+
+    nf_env, obs_seconds = run_nf_episode(cfg)
+    map_ms = 1e3 * np.array(nf_env.map_seconds)
+    out.append(("virtual-map update per team step, median", float(np.median(map_ms)), "ms",
+                "<= 0.5", f"mean {map_ms.mean():.3f} ms"))
+    obs_ms = 1e3 * np.array(obs_seconds)
+    out.append(("exploration graph per decision, median", float(np.median(obs_ms)), "ms", "<= 3",
+                f"p95 {np.percentile(obs_ms, 95):.2f} ms, {len(obs_ms)} decisions"))
     return out
 
 

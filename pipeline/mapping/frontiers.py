@@ -1,0 +1,145 @@
+"""Frontiers: the candidate goals of a decision, of three types (the paper's §III).
+
+  - exploration: on the explored/unexplored border near the robot's latest position, clustered to
+    one per block of cells and bounded in number;
+  - revisiting: a free point near a previously seen landmark, from which it is observable;
+  - rendezvous: a teammate's current goal, as far as the robot knows it.
+
+None lies in the boundary band, within `clearance` of a known landmark's surface, or nearer than
+`min_distance` to the robot. Each carries its type, what it belongs to (block, landmark id or
+teammate id) and the covariance of the nearest virtual-map cell.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.mapping.virtual_map import VirtualMap
+
+EXPLORATION, REVISIT, RENDEZVOUS = 0, 1, 2
+TYPE_NAMES = ("exploration", "revisit", "rendezvous")
+
+
+@dataclass(frozen=True)
+class FrontierParams:
+    boundary_band: float
+    landmark_radius: float
+    clearance: float
+    min_distance: float
+    cluster_cells: int
+    max_exploration: int
+    revisit_distance: float
+    max_revisit: int
+
+
+@dataclass
+class Frontiers:
+    xy: np.ndarray      # (F, 2)
+    kind: np.ndarray    # (F,) EXPLORATION / REVISIT / RENDEZVOUS
+    owner: np.ndarray   # (F,) block index, landmark id or teammate id
+    cov: np.ndarray     # (F, 2, 2) covariance of the nearest virtual-map cell
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+
+def _valid(xy: np.ndarray, size: float, landmarks: np.ndarray, robot_xy: np.ndarray,
+           p: FrontierParams) -> np.ndarray:
+    xy = np.atleast_2d(xy)
+    ok = np.all((xy >= p.boundary_band) & (xy <= size - p.boundary_band), axis=1)
+    if len(landmarks):
+        d = np.linalg.norm(xy[:, None] - landmarks[None], axis=-1).min(axis=1)
+        ok &= d >= p.landmark_radius + p.clearance
+    ok &= np.linalg.norm(xy - robot_xy, axis=1) >= p.min_distance
+    return ok
+
+
+def exploration_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmarks: np.ndarray,
+                          p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
+    """(xy (k, 2), block ids (k,)) of clustered border cells, nearest to the robot first."""
+    n = vm.nx
+    explored = vm.explored().reshape(n, n)
+    free = (vm.logodds < 0).reshape(n, n) & explored
+    unexplored = ~explored
+    pad = np.pad(unexplored, 1, constant_values=False)
+    touches = pad[:-2, 1:-1] | pad[2:, 1:-1] | pad[1:-1, :-2] | pad[1:-1, 2:]
+    idx = np.flatnonzero((free & touches).ravel())
+    if len(idx) == 0:
+        return np.empty((0, 2)), np.empty(0, int)
+    xy = vm.centres[idx]
+    keep = _valid(xy, vm.p.size, landmarks, robot_xy, p)
+    idx, xy = idx[keep], xy[keep]
+    if len(idx) == 0:
+        return np.empty((0, 2)), np.empty(0, int)
+    ij = np.stack([idx // n, idx % n], axis=1) // p.cluster_cells
+    nb = -(-n // p.cluster_cells)
+    block = ij[:, 0] * nb + ij[:, 1]
+    blocks, inv = np.unique(block, return_inverse=True)
+    count = np.bincount(inv)
+    mean = np.stack([np.bincount(inv, xy[:, 0]), np.bincount(inv, xy[:, 1])], 1) / count[:, None]
+    # representative: the border cell of each block nearest its block's mean
+    d = np.linalg.norm(xy - mean[inv], axis=1)
+    order = np.lexsort((d, inv))
+    first = order[np.r_[0, np.flatnonzero(np.diff(inv[order])) + 1]]
+    reps = xy[first]
+    dist = np.linalg.norm(reps - robot_xy, axis=1)
+    keep = np.argsort(dist, kind="stable")[:p.max_exploration]
+    return reps[keep], blocks[inv[first]][keep]
+
+
+def revisit_frontiers(landmark_ids: np.ndarray, landmarks: np.ndarray, size: float,
+                      robot_xy: np.ndarray, p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
+    """One free point `revisit_distance` from each of the nearest known landmarks, on the side
+    facing the robot where free, else the first free of 8 directions around it."""
+    if len(landmark_ids) == 0 or p.max_revisit == 0:
+        return np.empty((0, 2)), np.empty(0, int)
+    near = np.argsort(np.linalg.norm(landmarks - robot_xy, axis=1), kind="stable")
+    out_xy, out_id = [], []
+    for k in near:
+        if len(out_xy) == p.max_revisit:
+            break
+        lm = landmarks[k]
+        base = np.arctan2(*(robot_xy - lm)[::-1])
+        angles = base + np.deg2rad([0, 45, -45, 90, -90, 135, -135, 180])
+        cand = lm + p.revisit_distance * np.column_stack([np.cos(angles), np.sin(angles)])
+        ok = _valid(cand, size, landmarks, robot_xy, p)
+        if ok.any():
+            out_xy.append(cand[np.argmax(ok)])
+            out_id.append(int(landmark_ids[k]))
+    if not out_xy:
+        return np.empty((0, 2)), np.empty(0, int)
+    return np.array(out_xy), np.array(out_id)
+
+
+def rendezvous_frontiers(goals: dict[int, np.ndarray], size: float, landmarks: np.ndarray,
+                         robot_xy: np.ndarray, p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
+    ids = [s for s in sorted(goals) if np.all(np.isfinite(goals[s]))]
+    if not ids:
+        return np.empty((0, 2)), np.empty(0, int)
+    xy = np.array([goals[s] for s in ids])
+    ok = _valid(xy, size, landmarks, robot_xy, p)
+    return xy[ok], np.array(ids)[ok]
+
+
+def find_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmark_ids: np.ndarray,
+                   landmarks: np.ndarray, teammate_goals: dict[int, np.ndarray],
+                   p: FrontierParams) -> Frontiers:
+    """All frontiers of one decision. If none qualifies, the nearest unexplored valid cell centre
+    is offered as a single exploration frontier (owner -1), so a decision always has a choice."""
+    robot_xy = np.asarray(robot_xy[:2], float)
+    ex, ex_owner = exploration_frontiers(vm, robot_xy, landmarks, p)
+    rv, rv_owner = revisit_frontiers(landmark_ids, landmarks, vm.p.size, robot_xy, p)
+    rz, rz_owner = rendezvous_frontiers(teammate_goals, vm.p.size, landmarks, robot_xy, p)
+    xy = np.concatenate([ex, rv, rz]).reshape(-1, 2)
+    kind = np.concatenate([np.full(len(ex), EXPLORATION), np.full(len(rv), REVISIT),
+                           np.full(len(rz), RENDEZVOUS)]).astype(int)
+    owner = np.concatenate([ex_owner, rv_owner, rz_owner]).astype(int)
+    if len(xy) == 0:
+        cand = vm.centres[~vm.explored()]
+        if len(cand) == 0:
+            cand = vm.centres
+        ok = _valid(cand, vm.p.size, landmarks, robot_xy, p)
+        cand = cand[ok] if ok.any() else cand
+        xy = cand[[np.argmin(np.linalg.norm(cand - robot_xy, axis=1))]]
+        kind, owner = np.array([EXPLORATION]), np.array([-1])
+    return Frontiers(xy=xy, kind=kind, owner=owner, cov=vm.covariances(vm.cell_of(xy)))

@@ -1,0 +1,146 @@
+"""Frontier and exploration-graph invariants, the exploration ratio along an episode, the plot."""
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.analysis.plots import virtual_map_figure
+from pipeline.mapping.frontiers import EXPLORATION, RENDEZVOUS, REVISIT
+from pipeline.mapping.graph import (EDGE_EXPLORE, EDGE_POSE_LANDMARK, EDGE_POSE_POSE,
+                                    EDGE_RENDEZVOUS, EDGE_REVISIT, TYPE_CURRENT, TYPE_FRONTIER,
+                                    TYPE_OTHER)
+from pipeline.sim.episode import TeamEnv
+from tests.conftest import sim_with
+
+
+def nearest_exploration(obs):
+    ex = obs.frontiers.kind == EXPLORATION
+    xy = obs.frontiers.xy[ex] if ex.any() else obs.frontiers.xy
+    return xy[np.argmin(np.linalg.norm(xy - obs.pose[:2], axis=1))]
+
+
+@pytest.fixture(scope="module")
+def nf_run(paper_world, paper_cfg):
+    """A full 3-robot nearest-frontier episode on paper map 0, every observation kept."""
+    env = TeamEnv(paper_world, paper_cfg.sim)
+    ready, _ = env.reset(seed=0)
+    observations, etas = [], [env.exploration_ratio()]
+    while True:
+        goals = {}
+        for r in ready:
+            obs = env.observe(r)
+            observations.append(obs)
+            goals[r] = nearest_exploration(obs)
+        ready, term, trunc, info = env.step(goals)
+        etas.append(env.exploration_ratio())
+        if term or trunc:
+            return env, observations, etas
+
+
+def test_episode_ends_by_a_limit(nf_run, paper_cfg):
+    env, obs, etas = nf_run
+    assert env.why in ("explored", "sigma_max", "max_steps")
+    if env.why == "explored":
+        assert etas[-1] >= paper_cfg.sim.episode.eta_min
+    assert len(obs) > 10
+
+
+def test_eta_monotone_non_decreasing(nf_run):
+    _, _, etas = nf_run
+    assert np.all(np.diff(etas) >= 0) and etas[-1] > etas[0] > 0
+
+
+def test_frontier_invariants(nf_run, paper_world, paper_cfg):
+    env, observations, _ = nf_run
+    band, f = paper_world.boundary_band, paper_cfg.sim.frontiers
+    lm_true = paper_world.landmarks
+    seen_kinds = set()
+    for obs in observations:
+        fr = obs.frontiers
+        assert len(fr) >= 1
+        assert set(np.unique(fr.kind)) <= {EXPLORATION, REVISIT, RENDEZVOUS}
+        seen_kinds |= set(np.unique(fr.kind).tolist())
+        assert np.all((fr.xy >= band) & (fr.xy <= paper_world.size - band))
+        # clear of obstacles (estimated landmarks are within a metre of the truth here)
+        d = np.linalg.norm(fr.xy[:, None] - lm_true[None], axis=-1).min(axis=1)
+        assert np.all(d > paper_world.landmark_radius)
+        assert np.all(np.linalg.norm(fr.xy - obs.pose[:2], axis=1) >= f.min_distance - 1e-9)
+        assert (fr.kind == EXPLORATION).sum() <= f.max_exploration
+        assert (fr.kind == REVISIT).sum() <= f.max_revisit
+        assert fr.cov.shape == (len(fr), 2, 2) and np.all(np.linalg.eigvalsh(fr.cov) > 0)
+    assert {EXPLORATION, REVISIT, RENDEZVOUS} <= seen_kinds
+
+
+def test_graph_invariants(nf_run):
+    _, observations, _ = nf_run
+    for obs in observations:
+        g = obs.graph
+        x = g.x.numpy()
+        assert torch.isfinite(g.x).all()
+        assert x[0, 2] == TYPE_CURRENT and (x[:, 2] == TYPE_CURRENT).sum() == 1
+        fm = g.frontier_mask.numpy()
+        assert np.all(x[fm, 2] == TYPE_FRONTIER) and np.all(x[~fm, 2] != TYPE_FRONTIER)
+        assert set(np.unique(x[:, 2])) <= {TYPE_CURRENT, TYPE_FRONTIER, TYPE_OTHER}
+        assert fm.sum() == len(obs.frontiers) == len(g.action_mask) == len(g.frontier_xy)
+        np.testing.assert_allclose(g.pos.numpy()[fm], obs.frontiers.xy, atol=1e-4)
+        # features: distance to the current pose, covariance trace > 0
+        np.testing.assert_allclose(x[:, 0], np.linalg.norm(g.pos.numpy() - g.pos.numpy()[0],
+                                                           axis=1), atol=1e-3)
+        assert np.all(x[:, 1] > 0)
+        # edges: weights are the distances between their ends, both directions present
+        s, d = g.edge_index.numpy()
+        w = np.linalg.norm(g.pos.numpy()[s] - g.pos.numpy()[d], axis=1)
+        np.testing.assert_allclose(g.edge_weight.numpy(), w, rtol=1e-4, atol=1e-4)
+        pairs = set(zip(s.tolist(), d.tolist()))
+        assert all((b, a) in pairs for a, b in pairs)
+        et = g.edge_type.numpy()
+        ft = {EDGE_EXPLORE: EXPLORATION, EDGE_REVISIT: REVISIT, EDGE_RENDEZVOUS: RENDEZVOUS}
+        kinds = obs.frontiers.kind
+        fr_rows = np.flatnonzero(fm)
+        for t, kind in ft.items():
+            # every frontier of this kind has exactly one edge of this type (two directions)
+            sel = (et == t) & fm[s]
+            assert sorted(s[sel].tolist()) == sorted(fr_rows[kinds == kind].tolist())
+        # exploration and rendezvous frontiers hang on the current pose; revisits on landmarks
+        assert np.all(d[(et == EDGE_EXPLORE) & fm[s]] == 0)
+        assert np.all(d[(et == EDGE_RENDEZVOUS) & fm[s]] == 0)
+        assert np.all(x[d[(et == EDGE_REVISIT) & fm[s]], 2] == TYPE_OTHER)
+        assert np.all(~fm[s[(et == EDGE_POSE_POSE) | (et == EDGE_POSE_LANDMARK)]])
+
+
+def test_graph_grows_with_history(nf_run):
+    _, observations, _ = nf_run
+    n0, n1 = observations[0].graph.num_nodes, observations[-1].graph.num_nodes
+    assert n1 > n0
+
+
+def test_decentralised_maps_differ_and_centralised_coincide(paper_world, paper_cfg):
+    import dataclasses
+    env = TeamEnv(paper_world, paper_cfg.sim)
+    assert all(m is env.team_map for m in (env.reset(seed=0) and env.maps))
+    sim = sim_with(paper_cfg.sim, max_steps=60, sigma_max=1e9)
+    sim = dataclasses.replace(sim, comms=dataclasses.replace(sim.comms, drop=1.0))
+    env = TeamEnv(paper_world, sim)
+    ready, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    while True:
+        ready, term, trunc, _ = env.step({r: rng.uniform(8, 72, 2) for r in ready})
+        if term or trunc:
+            break
+    own = [m.explored() for m in env.maps]
+    assert not np.array_equal(own[0], own[1])
+    team = env.team_map.explored()
+    assert np.array_equal(team, np.logical_or.reduce(own))
+    obs = env.observe(0)
+    assert not (obs.frontiers.kind == RENDEZVOUS).any()
+
+
+def test_plot_function_draws_the_episode(nf_run):
+    env, observations, _ = nf_run
+    poses, lms = env.slam.estimate()
+    last = observations[-1]
+    fig = virtual_map_figure(env.maps[last.robot], np.array(list(lms.values())),
+                             [p[:, :2] for p in poses], last.pose, last.frontiers.xy[0])
+    ax = fig.axes[0]
+    assert len(ax.collections) >= 1 and len(ax.lines) >= 3 + 3
+    fig.canvas.draw()
