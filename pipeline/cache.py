@@ -35,14 +35,17 @@ class Stage:
     """A cached pipeline step.
 
     run(cfg, inputs, out) reads the artifact folders of its inputs (a dict name -> Path) and writes
-    its own artifacts into `out`; it must not write anywhere else.
+    its own artifacts into `out`; it must not write anywhere else. A resumable stage gets a fourth
+    argument, `work`: a folder `.work-<key>` beside the artifacts that survives an interrupted
+    run (for checkpoints) and is removed once the stage has finished.
     """
     name: str
     area: str                      # "data" or "results"
     sections: tuple[str, ...]      # config sections it reads, dotted ("maps", "sim.sonar")
     inputs: tuple[str, ...]        # names of the stages whose artifacts it reads
     code: tuple[str, ...]          # source files or folders, relative to the package root
-    run: Callable[[Config, dict, Path], None]
+    run: Callable[..., None]
+    resumable: bool = False
 
 
 def _hash(obj) -> str:
@@ -131,7 +134,14 @@ class Pipeline:
         started = time.time()
         try:
             inputs = {i: self.folder(i, cfg) for i in st.inputs}
-            st.run(cfg, inputs, tmp)
+            work = final.parent / f".work-{final.name}"
+            if st.resumable:
+                work.mkdir(exist_ok=True)
+                if any(work.iterdir()):
+                    log(f"{name}: resuming from {self._shown(work)}")
+                st.run(cfg, inputs, tmp, work)
+            else:
+                st.run(cfg, inputs, tmp)
             manifest = {
                 "stage": name,
                 "key": final.name,
@@ -151,6 +161,8 @@ class Pipeline:
                 if not (final / "manifest.json").is_file():
                     raise
                 shutil.rmtree(tmp, ignore_errors=True)  # a concurrent run finished it first
+            if st.resumable:
+                shutil.rmtree(work, ignore_errors=True)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise

@@ -214,6 +214,81 @@ class SimConfig:
 
 
 # --------------------------------------------------------------------------------------------------
+# train: the GCN-DQN policy
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class RewardConfig:
+    # Paper, Eq. 8: r_step = -1, r_end = -100, r_goal = 300, r_incre = 10.
+    r_step: float = -1.0
+    r_end: float = -100.0
+    r_goal: float = 300.0
+    r_incre: float = 10.0
+    # Not given by the paper (ours). alpha per metre travelled: -0.05, so a 300 m budget costs
+    # -15, a fraction of r_goal, distance breaks ties without dominating. beta per square metre
+    # newly sensed: 0.02, so sweeping a fresh 15 m sensor swath over 10 m (~150 m^2) earns +3,
+    # more than the step penalty: exploring pays.
+    alpha: float = -0.05
+    beta: float = 0.02
+    # Minimum decrease of the local SLAM RMSE for r_incre, m (ours): 0.05 m, about a twentieth
+    # of sigma_max, larger than the RMSE's step-to-step jitter.
+    delta_sigma_min: float = spec(0.05, ge=0.0)
+
+
+@dataclass
+class NetConfig:
+    # GCN width and depth (ours: 32 x 3, measured fast enough for the 60-minute budget; the
+    # single-robot predecessor used 1000 x 2 on a GPU).
+    hidden: int = spec(32, ge=1)
+    layers: int = spec(3, ge=1)
+    # Feature normalisation: distance / dist_scale (m); log(1 + trace / trace_scale) (m^2).
+    dist_scale: float = spec(40.0, gt=0.0)
+    trace_scale: float = spec(0.1, gt=0.0)
+    # Edge weight 1 / (1 + d / edge_scale), d the edge length (m).
+    edge_scale: float = spec(5.0, gt=0.0)
+
+
+@dataclass
+class DQNConfig:
+    lr: float = spec(3e-4, gt=0.0)
+    # Discount per decision. A decision spans ~10 steps; 0.95 looks ~20 decisions ahead, about
+    # a robot's share of an episode.
+    gamma: float = spec(0.95, ge=0.0, le=1.0)
+    batch_size: int = spec(32, ge=1)
+    buffer_size: int = spec(20_000, ge=1)
+    learning_starts: int = spec(500, ge=0)
+    train_every: int = spec(4, ge=1)
+    target_every: int = spec(500, ge=1)
+    max_grad_norm: float = spec(10.0, gt=0.0)
+    eps_start: float = spec(1.0, ge=0.0, le=1.0)
+    eps_end: float = spec(0.05, ge=0.0, le=1.0)
+    # Linear decay of epsilon over this fraction of the training decisions.
+    eps_fraction: float = spec(0.5, gt=0.0, le=1.0)
+    double: bool = True
+
+
+@dataclass
+class TrainConfig:
+    seed: int = spec(0, ge=0)
+    # Decisions to train for (all robots together); the run stops at the end of the episode
+    # that reaches it.
+    decisions: int = spec(40_000, ge=1)
+    # Training map k is drawn from SeedSequence([map_base_seed, k]) with the maps section's
+    # geometry: disjoint from the evaluation maps (a different base seed, checked).
+    map_base_seed: int = spec(777_000, ge=0)
+    # Held-out training-distribution maps for the learning evidence (greedy vs random).
+    heldout_maps: int = spec(20, ge=1)
+    heldout_base_seed: int = spec(778_000, ge=0)
+    # Torch threads for the learner; results do not depend on it beyond floating-point noise.
+    threads: int = spec(1, ge=1)
+    # Episodes between resumable checkpoints, and between kept weight snapshots.
+    checkpoint_every: int = spec(25, ge=1)
+    snapshot_every: int = spec(200, ge=1)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    net: NetConfig = field(default_factory=NetConfig)
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+
+
+# --------------------------------------------------------------------------------------------------
 # bench: `make bench`
 # --------------------------------------------------------------------------------------------------
 @dataclass
@@ -228,6 +303,7 @@ class Config:
     name: str = "default"
     maps: MapsConfig = field(default_factory=MapsConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
 
 
@@ -320,6 +396,14 @@ def _check_consistency(cfg: Config) -> None:
         raise ConfigError(f"maps.start_max_distance = {m.start_max_distance}: must be <= the "
                           f"sensing range ({cfg.sim.rendezvous.max_range} m) so that robot 0 "
                           f"observes every teammate at the start")
+    t = cfg.train
+    if len({m.base_seed, t.map_base_seed, t.heldout_base_seed}) < 3:
+        raise ConfigError(f"train.map_base_seed = {t.map_base_seed}: training, held-out "
+                          f"(train.heldout_base_seed) and evaluation (maps.base_seed) maps must "
+                          f"come from different base seeds")
+    if abs(m.size / cfg.sim.mapping.cell - round(m.size / cfg.sim.mapping.cell)) > 1e-9:
+        raise ConfigError(f"sim.mapping.cell = {cfg.sim.mapping.cell}: must divide maps.size "
+                          f"= {m.size}")
     if cfg.sim.apf.candidates % 2 == 0:
         raise ConfigError(f"sim.apf.candidates = {cfg.sim.apf.candidates}: must be odd")
     if m.robots > 1 and m.start_min_distance >= m.start_max_distance:

@@ -121,6 +121,7 @@ class TeamEnv:
 
     # -- episode control -------------------------------------------------------------------------
     def reset(self, seed: int):
+        self.seed = int(seed)
         n, world = self.n, self.world
         L = len(world.landmarks)
         T = self.cfg.episode.max_steps
@@ -149,6 +150,7 @@ class TeamEnv:
         self.maps = ([self.team_map] * n if self.comm_params.perfect
                      else [VirtualMap(self.vm_params) for _ in range(n)])
         self.ingested = np.zeros((n, n), int)  # poses of robot s folded into robot r's map
+        self.own_seen = np.zeros((n, self.team_map.nx ** 2), bool)  # cells each robot sensed
         self.material_step = 0                 # last step whose update shrank a pose materially
         self._cov_cache: dict[int, np.ndarray] = {}
         self._cov_cache_step = 0
@@ -157,6 +159,7 @@ class TeamEnv:
         self._update_maps(prev_trace=None)
         self.terminated = self.truncated = False
         self.why = ""
+        self.last_errors = self.errors()
         ready = list(range(n))
         return ready, self._info({r: "start" for r in ready})
 
@@ -261,7 +264,7 @@ class TeamEnv:
         lm_all = self.landmark_xy[np.isfinite(self.landmark_xy[:, 0])]
         for r in range(self.n):
             i = slam.n_poses[r] - 1
-            self.team_map.observe_occupancy(slam.current[r], lm_all)
+            self.own_seen[r, self.team_map.observe_occupancy(slam.current[r], lm_all)] = True
             if i % k == 0:
                 self.team_map.observe_covariance(pose_key(r, i), slam.current[r],
                                                  slam.current_cov[r])
@@ -369,6 +372,10 @@ class TeamEnv:
     def exploration_ratio(self) -> float:
         """The team's exploration ratio (all robots' poses on one map)."""
         return self.team_map.exploration_ratio()
+
+    def explored_area(self, r: int) -> float:
+        """Area robot r has sensed itself, m^2 (the paper's s_t)."""
+        return float(self.own_seen[r].sum()) * self.vm_params.cell ** 2
 
     def _goal_distance(self, r: int) -> float:
         c, g = self.slam.current[r], self.goals[r]

@@ -1,0 +1,240 @@
+"""GCN Q-network and DQN, readable top to bottom (CleanRL style).
+
+The Q-network reads an exploration graph (`pipeline.mapping.graph`) and gives one Q value per
+vertex; only frontier vertices allowed by the action mask can be chosen. Feature normalisation and
+edge weighting are pure functions; layers are modules. Everything the learner does is set by
+`DQNParams` (the `train.dqn` config section) and every random draw comes from generators it is
+handed.
+"""
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch_geometric.data import Batch, Data
+from torch_geometric.nn import GCNConv
+from torch_geometric.nn.conv.gcn_conv import gcn_norm
+from torch_geometric.utils import scatter
+
+N_INPUT = 5  # dist, log trace, one-hot type (current, frontier, other)
+
+
+# --------------------------------------------------------------------------------------------------
+# pure functions
+# --------------------------------------------------------------------------------------------------
+def normalise_features(x: torch.Tensor, dist_scale: float, trace_scale: float) -> torch.Tensor:
+    """(v_dist, v_trace, v_type) -> (dist / dist_scale, log(1 + trace / trace_scale), one-hot)."""
+    t = x[:, 2].long()
+    onehot = F.one_hot(t - 1, 3).to(x.dtype)
+    return torch.cat([x[:, :1] / dist_scale, torch.log1p(x[:, 1:2] / trace_scale), onehot], 1)
+
+
+def edge_weights(distance: torch.Tensor, scale: float) -> torch.Tensor:
+    """Adjacency weight of an edge of Euclidean length d: 1 / (1 + d / scale), so near vertices
+    couple strongly and far ones weakly (the graph's edges are weighted by distance)."""
+    return 1.0 / (1.0 + distance / scale)
+
+
+def masked_frontier_q(q: torch.Tensor, batch: Batch | Data) -> tuple[torch.Tensor, torch.Tensor]:
+    """Q values of the frontier vertices, -inf where the action mask forbids, and their graph ids.
+
+    Frontier order within a graph equals the action order (the frontier list)."""
+    fm = batch.frontier_mask
+    qf = q[fm]
+    qf = torch.where(batch.action_mask, qf, torch.full_like(qf, -torch.inf))
+    gid = batch.batch[fm] if hasattr(batch, "batch") and batch.batch is not None else \
+        torch.zeros(len(qf), dtype=torch.long)
+    return qf, gid
+
+
+def greedy_actions(q: torch.Tensor, batch: Batch | Data) -> tuple[torch.Tensor, torch.Tensor]:
+    """(action index within each graph's frontier list, its Q) of the masked argmax per graph."""
+    qf, gid = masked_frontier_q(q, batch)
+    n_graphs = int(gid.max()) + 1 if len(gid) else 0
+    best = scatter(qf, gid, dim=0, dim_size=n_graphs, reduce="max")
+    first = torch.zeros(n_graphs, dtype=torch.long)
+    counts = torch.bincount(gid, minlength=n_graphs)
+    first[1:] = torch.cumsum(counts, 0)[:-1]
+    idx = torch.arange(len(qf))
+    is_best = qf == best[gid]
+    # lowest frontier index among ties
+    cand = torch.where(is_best, idx, torch.full_like(idx, len(qf)))
+    arg = scatter(cand, gid, dim=0, dim_size=n_graphs, reduce="min")
+    return arg - first, best
+
+
+def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_online: torch.Tensor,
+               next_batch: Batch, next_q_target: torch.Tensor, gamma: torch.Tensor,
+               double: bool = True) -> torch.Tensor:
+    """r + gamma * Q_target(s', a*) with a* = argmax Q_online(s') (Double DQN) or argmax
+    Q_target(s'); no bootstrap through termination (truncation does bootstrap)."""
+    pick = next_q_online if double else next_q_target
+    a_star, _ = greedy_actions(pick, next_batch)
+    qf_t, gid = masked_frontier_q(next_q_target, next_batch)
+    counts = torch.bincount(gid, minlength=len(reward))
+    first = torch.zeros(len(reward), dtype=torch.long)
+    first[1:] = torch.cumsum(counts, 0)[:-1]
+    value = qf_t[first + a_star]
+    return reward + gamma * (1.0 - terminated) * value
+
+
+# --------------------------------------------------------------------------------------------------
+# the network
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class NetParams:
+    hidden: int
+    layers: int
+    dist_scale: float
+    trace_scale: float
+    edge_scale: float
+
+
+class QNetwork(nn.Module):
+    """GCNConv layers over the weighted exploration graph, then a linear head: one Q per vertex."""
+
+    def __init__(self, p: NetParams):
+        super().__init__()
+        self.p = p
+        dims = [N_INPUT] + [p.hidden] * p.layers
+        # the symmetric normalisation (with improved self-loops, weight 2) is the same for every
+        # layer, so it is computed once per forward and the layers skip their own
+        self.convs = nn.ModuleList(GCNConv(a, b, normalize=False)
+                                   for a, b in zip(dims[:-1], dims[1:]))
+        self.head = nn.Linear(p.hidden, 1)
+
+    def forward(self, data: Data | Batch) -> torch.Tensor:
+        h = normalise_features(data.x, self.p.dist_scale, self.p.trace_scale)
+        w = edge_weights(data.edge_weight, self.p.edge_scale)
+        ei, w = gcn_norm(data.edge_index, w, data.num_nodes, improved=True, add_self_loops=True)
+        for conv in self.convs:
+            h = F.relu(conv(h, ei, w))
+        return self.head(h).squeeze(-1)
+
+
+# --------------------------------------------------------------------------------------------------
+# replay and the learner
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class Transition:
+    state: Data
+    action: int
+    reward: float
+    next_state: Data | None   # None only when terminated
+    terminated: bool
+    gamma: float              # discount over the transition (gamma per decision)
+
+
+class ReplayBuffer:
+    """A ring buffer of transitions; sampling draws from the generator it is given."""
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self.items: list[Transition] = []
+        self.pos = 0
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def add(self, t: Transition) -> None:
+        if len(self.items) < self.capacity:
+            self.items.append(t)
+        else:
+            self.items[self.pos] = t
+        self.pos = (self.pos + 1) % self.capacity
+
+    def sample(self, n: int, rng: np.random.Generator) -> list[Transition]:
+        return [self.items[i] for i in rng.integers(0, len(self.items), size=n)]
+
+    def state_dict(self) -> dict:
+        return {"capacity": self.capacity, "items": self.items, "pos": self.pos}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.capacity, self.items, self.pos = d["capacity"], d["items"], d["pos"]
+
+
+@dataclass(frozen=True)
+class DQNParams:
+    lr: float
+    gamma: float
+    batch_size: int
+    buffer_size: int
+    learning_starts: int        # decisions collected before the first update
+    train_every: int            # decisions between updates
+    target_every: int           # updates between hard target-network syncs
+    max_grad_norm: float
+    eps_start: float
+    eps_end: float
+    eps_decay_decisions: int    # linear decay of epsilon over this many decisions
+    double: bool
+
+
+class DQN:
+    """Online and target Q-networks, Adam, Huber loss, gradient-norm clipping."""
+
+    def __init__(self, net: NetParams, p: DQNParams, seed: int):
+        torch.manual_seed(seed)
+        self.p = p
+        self.q = QNetwork(net)
+        self.target = copy.deepcopy(self.q)
+        self.opt = torch.optim.Adam(self.q.parameters(), lr=p.lr)
+        self.updates = 0
+
+    def epsilon(self, decisions: int) -> float:
+        frac = min(1.0, decisions / max(1, self.p.eps_decay_decisions))
+        return self.p.eps_start + frac * (self.p.eps_end - self.p.eps_start)
+
+    @torch.no_grad()
+    def act(self, state: Data, eps: float, rng: np.random.Generator) -> int:
+        """Epsilon-greedy over the allowed frontiers of one graph."""
+        allowed = np.flatnonzero(state.action_mask.numpy())
+        if rng.uniform() < eps:
+            return int(allowed[rng.integers(len(allowed))])
+        return self.greedy(state)
+
+    @torch.no_grad()
+    def greedy(self, state: Data) -> int:
+        a, _ = greedy_actions(self.q(state), state)
+        return int(a[0])
+
+    def update(self, batch: list[Transition]) -> float:
+        states = Batch.from_data_list([t.state for t in batch])
+        live = [t for t in batch if t.next_state is not None]
+        reward = torch.tensor([t.reward for t in batch], dtype=torch.float32)
+        term = torch.tensor([float(t.terminated) for t in batch])
+        gamma = torch.tensor([t.gamma for t in batch], dtype=torch.float32)
+        action = torch.tensor([t.action for t in batch])
+        target = reward.clone()
+        if live:
+            nxt = Batch.from_data_list([t.next_state for t in live])
+            idx = torch.tensor([i for i, t in enumerate(batch) if t.next_state is not None])
+            with torch.no_grad():
+                target[idx] = td_targets(reward[idx], term[idx], self.q(nxt), nxt,
+                                         self.target(nxt), gamma[idx], self.p.double)
+        qf, gid = masked_frontier_q(self.q(states), states)
+        counts = torch.bincount(gid, minlength=len(batch))
+        first = torch.zeros(len(batch), dtype=torch.long)
+        first[1:] = torch.cumsum(counts, 0)[:-1]
+        q_taken = qf[first + action]
+        loss = F.smooth_l1_loss(q_taken, target)
+        self.opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.q.parameters(), self.p.max_grad_norm)
+        self.opt.step()
+        self.updates += 1
+        if self.updates % self.p.target_every == 0:
+            self.target.load_state_dict(self.q.state_dict())
+        return float(loss.detach())
+
+    def state_dict(self) -> dict:
+        return {"q": self.q.state_dict(), "target": self.target.state_dict(),
+                "opt": self.opt.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.q.load_state_dict(d["q"])
+        self.target.load_state_dict(d["target"])
+        self.opt.load_state_dict(d["opt"])
+        self.updates = d["updates"]

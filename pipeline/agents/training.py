@@ -1,0 +1,144 @@
+"""Centralised training of the shared GCN-DQN policy (library code: no file I/O).
+
+One network acts for every robot; all robots' transitions go into one replay buffer, and the
+rewards read the team's SLAM solution against ground truth (the global map is available during
+training). Each episode is a fresh training map (seeds disjoint from the evaluation maps) with the
+random team start that map comes with.
+
+`Trainer.state_dict()` holds everything needed to resume between episodes (weights, target,
+optimiser, replay buffer, generator states, counters, the log), so a run stopped and resumed at
+an episode boundary ends with the same weights as an uninterrupted run.
+"""
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from pipeline.agents.gcn_dqn import DQN, DQNParams, NetParams, ReplayBuffer, Transition
+from pipeline.config import Config
+from pipeline.sim.episode import TeamEnv
+from pipeline.sim.reward import RewardParams
+from pipeline.sim.rollout import run_episode
+from pipeline.sim.world import generate_map
+
+
+def reward_params(cfg: Config) -> RewardParams:
+    r, e = cfg.train.reward, cfg.sim.episode
+    return RewardParams(r_step=r.r_step, r_end=r.r_end, r_goal=r.r_goal, r_incre=r.r_incre,
+                        sigma_max=e.sigma_max, eta_min=e.eta_min, alpha=r.alpha, beta=r.beta,
+                        delta_sigma_min=r.delta_sigma_min)
+
+
+def net_params(cfg: Config) -> NetParams:
+    n = cfg.train.net
+    return NetParams(hidden=n.hidden, layers=n.layers, dist_scale=n.dist_scale,
+                     trace_scale=n.trace_scale, edge_scale=n.edge_scale)
+
+
+def dqn_params(cfg: Config) -> DQNParams:
+    d = cfg.train.dqn
+    return DQNParams(lr=d.lr, gamma=d.gamma, batch_size=d.batch_size, buffer_size=d.buffer_size,
+                     learning_starts=d.learning_starts, train_every=d.train_every,
+                     target_every=d.target_every, max_grad_norm=d.max_grad_norm,
+                     eps_start=d.eps_start, eps_end=d.eps_end,
+                     eps_decay_decisions=int(d.eps_fraction * cfg.train.decisions),
+                     double=d.double)
+
+
+def training_world(cfg: Config, k: int, base_seed: int | None = None):
+    maps = dataclasses.replace(cfg.maps, base_seed=cfg.train.map_base_seed
+                               if base_seed is None else base_seed)
+    return generate_map(maps, k)
+
+
+class GreedyPolicy:
+    """The learned policy acting greedily (evaluation and decentralised execution)."""
+    name = "learned"
+
+    def __init__(self, q: torch.nn.Module):
+        self.q = q
+
+    @torch.no_grad()
+    def choose(self, obs, env) -> int:
+        from pipeline.agents.gcn_dqn import greedy_actions
+        a, _ = greedy_actions(self.q(obs.graph), obs.graph)
+        return int(a[0])
+
+
+class _EpsilonGreedy:
+    def __init__(self, trainer: "Trainer"):
+        self.t = trainer
+
+    def choose(self, obs, env) -> int:
+        eps = self.t.dqn.epsilon(self.t.decisions)
+        return self.t.dqn.act(obs.graph, eps, self.t.rng)
+
+
+class Trainer:
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        self.rp = reward_params(cfg)
+        self.p = dqn_params(cfg)
+        self.dqn = DQN(net_params(cfg), self.p, seed=cfg.train.seed)
+        self.buffer = ReplayBuffer(self.p.buffer_size)
+        self.rng = np.random.default_rng([cfg.train.seed, 1])  # exploration and minibatches
+        self.episode = 0
+        self.decisions = 0
+        self.log: list[dict] = []
+        self._losses: list[float] = []
+
+    @property
+    def done(self) -> bool:
+        return self.decisions >= self.cfg.train.decisions
+
+    def _on_transition(self, tr) -> None:
+        self.buffer.add(Transition(tr.state, tr.action, tr.reward, tr.next_state, tr.terminated,
+                                   self.p.gamma))
+        self.decisions += 1
+        if len(self.buffer) >= max(self.p.learning_starts, self.p.batch_size) and \
+                self.decisions % self.p.train_every == 0:
+            self._losses.append(self.dqn.update(self.buffer.sample(self.p.batch_size, self.rng)))
+
+    def run_episode(self) -> dict:
+        """One training episode; returns its log row."""
+        k = self.episode
+        env = TeamEnv(training_world(self.cfg, k), self.cfg.sim)
+        self._losses = []
+        eps = self.dqn.epsilon(self.decisions)
+        s = run_episode(env, _EpsilonGreedy(self), seed=k, rp=self.rp,
+                        on_transition=self._on_transition)
+        row = {
+            "episode": k, "decisions_total": self.decisions, "updates": self.dqn.updates,
+            "steps": s.steps, "decisions": s.decisions, "epsilon": round(eps, 6),
+            "loss": float(np.mean(self._losses)) if self._losses else float("nan"),
+            "return_mean": float(s.returns.mean()),
+            **{f"return_{r}": float(v) for r, v in enumerate(s.returns)},
+            "eta": s.eta, "sigma": float(s.sigma.max()), "rmse_pose": s.rmse_pose,
+            "distance": float(s.distance.sum()), "why": s.why,
+        }
+        self.log.append(row)
+        self.episode += 1
+        return row
+
+    def state_dict(self) -> dict:
+        return {"dqn": self.dqn.state_dict(), "buffer": self.buffer.state_dict(),
+                "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                "episode": self.episode, "decisions": self.decisions, "log": list(self.log)}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.dqn.load_state_dict(d["dqn"])
+        self.buffer.load_state_dict(d["buffer"])
+        self.rng.bit_generator.state = d["rng"]
+        torch.set_rng_state(d["torch_rng"])
+        self.episode, self.decisions, self.log = d["episode"], d["decisions"], list(d["log"])
+
+
+def heldout_returns(cfg: Config, policy, n_maps: int) -> np.ndarray:
+    """Mean return per episode of `policy` on the held-out training-distribution maps."""
+    rp = reward_params(cfg)
+    out = []
+    for k in range(n_maps):
+        env = TeamEnv(training_world(cfg, k, cfg.train.heldout_base_seed), cfg.sim)
+        out.append(float(run_episode(env, policy, seed=10_000 + k, rp=rp).returns.mean()))
+    return np.array(out)

@@ -1,0 +1,38 @@
+"""The paper's reward, Eq. 8-9, for one robot's transition from one decision to its next.
+
+    r_base = r_step + alpha (d_t - d_{t-1}) + beta (s_t - s_{t-1})
+    r      = r_base + r_end    if sigma_t > sigma_max
+             r_base + r_goal   elif eta_t > eta_min
+             r_base + r_incre  elif sigma_{t-1} - sigma_t > delta_sigma_min
+             r_base            otherwise
+
+d: distance the robot travelled (m), s: area it explored (m^2), sigma: RMSE of its local SLAM map
+(m), eta: exploration ratio of its virtual map.
+"""
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    r_step: float
+    r_end: float
+    r_goal: float
+    r_incre: float
+    sigma_max: float
+    eta_min: float
+    alpha: float
+    beta: float
+    delta_sigma_min: float
+
+
+def reward(p: RewardParams, d_prev: float, d: float, s_prev: float, s: float,
+           sigma_prev: float, sigma: float, eta: float) -> float:
+    base = p.r_step + p.alpha * (d - d_prev) + p.beta * (s - s_prev)
+    if sigma > p.sigma_max:
+        return base + p.r_end
+    if eta > p.eta_min:
+        return base + p.r_goal
+    if sigma_prev - sigma > p.delta_sigma_min:
+        return base + p.r_incre
+    return base

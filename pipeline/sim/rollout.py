@@ -1,0 +1,113 @@
+"""One episode of decisions: every robot that needs a goal observes its exploration graph and a
+policy picks one of its frontiers; each robot's transition runs from one decision to its next.
+
+`run_episode` is shared by training and evaluation. A policy is any object with
+`choose(obs, env) -> int` (the index of a frontier in `obs.frontiers`); it may also have
+`reset(env)`, called once per episode. Per-decision records and completed transitions go to the
+callbacks; the episode's summary comes back.
+"""
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from pipeline.mapping.frontiers import TYPE_NAMES
+from pipeline.sim.episode import TeamEnv
+from pipeline.sim.reward import RewardParams, reward
+
+
+@dataclass
+class RobotTransition:
+    robot: int
+    state: object           # the exploration graph (torch_geometric Data) it decided on
+    action: int
+    reward: float
+    next_state: object      # the graph of its next decision; None when terminated
+    terminated: bool
+
+
+@dataclass
+class EpisodeSummary:
+    steps: int
+    why: str
+    terminated: bool
+    truncated: bool
+    decisions: int
+    returns: np.ndarray             # per robot
+    eta: float                      # team exploration ratio at the end
+    rmse_pose: float
+    rmse_landmark: float
+    sigma: np.ndarray               # per robot local-map RMSE at the end
+    distance: np.ndarray            # per robot, m (ground truth)
+    records: list[dict] = field(default_factory=list)
+
+
+def _decision_record(env: TeamEnv, r: int, obs, action: int, seconds: float) -> dict:
+    e = env.last_errors
+    cov = obs.pose_cov
+    return {
+        "robot": r, "step": env.t, "eta": env.exploration_ratio(), "eta_robot": obs.eta,
+        "rmse_pose": e["rmse_pose"], "rmse_landmark": e["rmse_landmark"],
+        "sigma": float(e["sigma"][r]), "distance": float(env.distance[r]),
+        "distance_team": float(env.distance.sum()),
+        "frontier_type": TYPE_NAMES[int(obs.frontiers.kind[action])],
+        "n_frontiers": len(obs.frontiers), "n_vertices": int(obs.graph.num_nodes),
+        "goal_x": float(obs.frontiers.xy[action, 0]), "goal_y": float(obs.frontiers.xy[action, 1]),
+        "ex": float(e["current_error"][r, 0]), "ey": float(e["current_error"][r, 1]),
+        "etheta": float(e["current_error"][r, 2]),
+        "cxx": float(cov[0, 0]), "cxy": float(cov[0, 1]), "cyy": float(cov[1, 1]),
+        "ctt": float(cov[2, 2]), "decision_ms": 1e3 * seconds,
+    }
+
+
+def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
+                on_transition: Callable[[RobotTransition], None] | None = None,
+                keep_records: bool = False) -> EpisodeSummary:
+    ready, _ = env.reset(seed=seed)
+    if hasattr(policy, "reset"):
+        policy.reset(env)
+    n = env.n
+    returns = np.zeros(n)
+    pending: dict[int, tuple] = {}   # robot -> (graph, action, d, s, sigma) at its decision
+    records: list[dict] = []
+    decisions = 0
+
+    def close(r: int, next_state, terminated: bool) -> None:
+        state, action, d0, s0, sig0 = pending.pop(r)
+        sig = float(env.last_errors["sigma"][r])
+        rew = reward(rp, d0, float(env.distance[r]), s0, env.explored_area(r), sig0, sig,
+                     env.maps[r].exploration_ratio())
+        returns[r] += rew
+        if on_transition is not None:
+            on_transition(RobotTransition(r, state, action, rew, next_state, terminated))
+
+    while True:
+        goals = {}
+        for r in ready:
+            t0 = time.perf_counter()
+            obs = env.observe(r)
+            if r in pending:
+                close(r, obs.graph, terminated=False)
+            action = int(policy.choose(obs, env))
+            seconds = time.perf_counter() - t0
+            if not 0 <= action < len(obs.frontiers):
+                raise ValueError(f"policy chose frontier {action} of {len(obs.frontiers)}")
+            goals[r] = obs.frontiers.xy[action]
+            pending[r] = (obs.graph, action, float(env.distance[r]), env.explored_area(r),
+                          float(env.last_errors["sigma"][r]))
+            decisions += 1
+            if keep_records:
+                records.append(_decision_record(env, r, obs, action, seconds))
+        ready, term, trunc, _ = env.step(goals)
+        if term or trunc:
+            for r in sorted(pending):
+                nxt = None if term else env.observe(r).graph
+                close(r, nxt, terminated=term)
+            break
+    e = env.last_errors
+    return EpisodeSummary(steps=env.t, why=env.why, terminated=term, truncated=trunc,
+                          decisions=decisions, returns=returns, eta=env.exploration_ratio(),
+                          rmse_pose=e["rmse_pose"], rmse_landmark=e["rmse_landmark"],
+                          sigma=e["sigma"].copy(), distance=env.distance.copy(), records=records)

@@ -1,0 +1,167 @@
+"""The Q-network, masked argmax, TD targets, learning a known task, resume, determinism."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from torch_geometric.data import Batch, Data
+
+from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, QNetwork, Transition,
+                                     greedy_actions, masked_frontier_q, td_targets)
+from pipeline.config import load_config
+from pipeline.sim.reward import RewardParams, reward
+
+NET = NetParams(hidden=16, layers=2, dist_scale=10.0, trace_scale=0.1, edge_scale=5.0)
+
+
+def _graph(n_other: int, n_frontier: int, rng, mask=None, good: int | None = None) -> Data:
+    """A star graph: current pose (row 0), other vertices, frontiers. With `good`, the good
+    frontier has a distinctive feature (a small trace) the network can key on."""
+    N = 1 + n_other + n_frontier
+    x = np.zeros((N, 3), np.float32)
+    x[:, 0] = rng.uniform(1, 10, N)
+    x[0, 0] = 0
+    x[:, 1] = rng.uniform(0.5, 1.0, N)
+    x[:, 2] = 3
+    x[0, 2] = 1
+    x[1 + n_other:, 2] = 2
+    if good is not None:
+        x[1 + n_other + good, 1] = 0.01
+    src = np.arange(1, N)
+    ei = np.stack([np.r_[src, np.zeros(N - 1, int)], np.r_[np.zeros(N - 1, int), src]])
+    fm = np.zeros(N, bool)
+    fm[1 + n_other:] = True
+    am = np.ones(n_frontier, bool) if mask is None else np.asarray(mask)
+    return Data(x=torch.tensor(x), edge_index=torch.tensor(ei),
+                edge_weight=torch.tensor(np.r_[x[1:, 0], x[1:, 0]]),
+                frontier_mask=torch.tensor(fm), action_mask=torch.tensor(am))
+
+
+def test_masked_argmax_only_allowed_frontiers():
+    rng = np.random.default_rng(0)
+    graphs = []
+    for _ in range(50):
+        F = int(rng.integers(1, 6))
+        mask = rng.uniform(size=F) < 0.6
+        mask[rng.integers(F)] = True
+        graphs.append(_graph(int(rng.integers(0, 5)), F, rng, mask))
+    b = Batch.from_data_list(graphs)
+    # adversarial Q: huge on non-frontier vertices and on masked frontiers
+    q = torch.tensor(rng.normal(size=b.num_nodes), dtype=torch.float32)
+    q[~b.frontier_mask] = 1e6
+    fq = q[b.frontier_mask].clone()
+    fq[~b.action_mask] = 1e5
+    q[b.frontier_mask] = fq
+    a, best = greedy_actions(q, b)
+    for g, ai, bi in zip(graphs, a.tolist(), best.tolist()):
+        assert 0 <= ai < int(g.frontier_mask.sum())
+        assert bool(g.action_mask[ai])
+        assert bi < 1e5
+    # single graphs agree with the batch
+    for g, ai in zip(graphs[:5], a.tolist()[:5]):
+        qg = q[b.ptr[graphs.index(g)]:b.ptr[graphs.index(g) + 1]]
+        assert int(greedy_actions(qg, g)[0][0]) == ai
+
+
+def test_targets_bootstrap_through_truncation_not_termination():
+    rng = np.random.default_rng(1)
+    nxt = Batch.from_data_list([_graph(2, 3, rng), _graph(1, 2, rng)])
+    q = torch.zeros(nxt.num_nodes)
+    q[nxt.frontier_mask] = torch.tensor([1.0, 5.0, 2.0, 7.0, 3.0])
+    r = torch.tensor([1.0, 1.0])
+    gamma = torch.tensor([0.9, 0.9])
+    truncated = td_targets(r, torch.tensor([0.0, 0.0]), q, nxt, q, gamma)
+    terminated = td_targets(r, torch.tensor([1.0, 1.0]), q, nxt, q, gamma)
+    np.testing.assert_allclose(truncated.numpy(), [1 + 0.9 * 5, 1 + 0.9 * 7])
+    np.testing.assert_allclose(terminated.numpy(), [1.0, 1.0])
+
+
+def test_double_dqn_picks_with_online_values_with_target():
+    rng = np.random.default_rng(2)
+    nxt = Batch.from_data_list([_graph(1, 3, rng)])
+    online = torch.zeros(nxt.num_nodes)
+    target = torch.zeros(nxt.num_nodes)
+    online[nxt.frontier_mask] = torch.tensor([0.0, 9.0, 1.0])   # online prefers frontier 1
+    target[nxt.frontier_mask] = torch.tensor([4.0, 2.0, 8.0])   # target would prefer 2
+    r, term, g = torch.tensor([0.0]), torch.tensor([0.0]), torch.tensor([1.0])
+    assert float(td_targets(r, term, online, nxt, target, g, double=True)) == 2.0
+    assert float(td_targets(r, term, online, nxt, target, g, double=False)) == 8.0
+
+
+def test_learns_a_task_with_a_known_right_frontier():
+    """One frontier always pays 1, the others 0 (one-step episodes): within a few hundred
+    updates the greedy policy picks it on fresh graphs."""
+    p = DQNParams(lr=3e-3, gamma=0.0, batch_size=32, buffer_size=2000, learning_starts=0,
+                  train_every=1, target_every=50, max_grad_norm=10.0, eps_start=1.0,
+                  eps_end=1.0, eps_decay_decisions=1, double=True)
+    agent = DQN(NET, p, seed=0)
+    rng = np.random.default_rng(3)
+    from pipeline.agents.gcn_dqn import ReplayBuffer
+    buf = ReplayBuffer(2000)
+    for _ in range(400):
+        F = int(rng.integers(2, 6))
+        good = int(rng.integers(F))
+        g = _graph(int(rng.integers(0, 4)), F, rng, good=good)
+        a = agent.act(g, eps=1.0, rng=rng)
+        buf.add(Transition(g, a, float(a == good), None, True, 0.0))
+        if len(buf) >= 32:
+            agent.update(buf.sample(32, rng))
+    hits = 0
+    for _ in range(100):
+        F = int(rng.integers(2, 6))
+        good = int(rng.integers(F))
+        hits += agent.greedy(_graph(int(rng.integers(0, 4)), F, rng, good=good)) == good
+    assert agent.updates <= 400 and hits >= 90
+
+
+def test_network_outputs_one_q_per_vertex():
+    rng = np.random.default_rng(4)
+    g = _graph(3, 4, rng)
+    q = QNetwork(NET)(g)
+    assert q.shape == (g.num_nodes,)
+    qf, gid = masked_frontier_q(q, Batch.from_data_list([g]))
+    assert len(qf) == 4 and (gid == 0).all()
+
+
+RP = RewardParams(r_step=-1, r_end=-100, r_goal=300, r_incre=10, sigma_max=1.0, eta_min=0.85,
+                  alpha=-0.05, beta=0.02, delta_sigma_min=0.05)
+
+
+@pytest.mark.parametrize("sigma_prev, sigma, eta, bonus", [
+    (0.5, 1.2, 0.9, -100),   # sigma_max first, even when explored
+    (0.5, 0.5, 0.9, 300),    # explored
+    (0.5, 0.4, 0.5, 10),     # a decrease larger than delta_sigma_min
+    (0.5, 0.47, 0.5, 0),     # too small a decrease
+    (0.5, 0.6, 0.5, 0),
+])
+def test_reward_cases(sigma_prev, sigma, eta, bonus):
+    base = -1 + -0.05 * (12.0 - 2.0) + 0.02 * (300.0 - 100.0)
+    assert reward(RP, 2.0, 12.0, 100.0, 300.0, sigma_prev, sigma, eta) == pytest.approx(
+        base + bonus)
+
+
+def _weights(trainer):
+    return [p.detach().clone() for p in trainer.dqn.q.parameters()]
+
+
+def test_smoke_training_is_deterministic_and_resumes_exactly(tmp_path):
+    from pipeline.stages.train import train
+    cfg = load_config("smoke", ["train.decisions=160", "train.checkpoint_every=1"])
+    a = train(cfg, tmp_path / "a", progress=False)
+    b = train(cfg, tmp_path / "b", progress=False)
+    for x, y in zip(_weights(a), _weights(b)):
+        assert torch.equal(x, y)
+    # "kill" after a few episodes, then resume from the checkpoint in the same work folder
+    half = max(1, a.episode // 2)
+    first = train(cfg, tmp_path / "c", stop_after_episodes=half, progress=False)
+    assert first.episode == half and not first.done
+    resumed = train(cfg, tmp_path / "c", progress=False)
+    assert resumed.episode == a.episode and resumed.dqn.updates == a.dqn.updates
+    for x, y in zip(_weights(a), _weights(resumed)):
+        assert torch.equal(x, y)
+    assert [r["return_mean"] for r in resumed.log] == [r["return_mean"] for r in a.log]
+    # and a different seed gives different weights
+    c = train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=1)),
+              tmp_path / "d", progress=False)
+    assert not all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(c)))
