@@ -34,3 +34,35 @@ class NearestFrontier:
         d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
         d = np.where(fr.kind == EXPLORATION, d, d + 1e6) if (fr.kind == EXPLORATION).any() else d
         return int(np.argmin(d))
+
+
+def _teammate_goals(env, r: int) -> np.ndarray:
+    goals = [g for g in env.local_map(r).goals.values() if np.all(np.isfinite(g))]
+    return np.array(goals).reshape(-1, 2)
+
+
+def task_penalty(xy: np.ndarray, teammate_goals: np.ndarray, radius: float) -> np.ndarray:
+    """Task-allocation penalty in [0, 1] of candidate goals (K, 2): 1 on a teammate's goal,
+    falling linearly to 0 at `radius` from it (the nearest teammate goal counts)."""
+    if len(teammate_goals) == 0:
+        return np.zeros(len(xy))
+    d = np.linalg.norm(xy[:, None] - teammate_goals[None], axis=-1).min(axis=1)
+    return np.clip(1.0 - d / radius, 0.0, 1.0)
+
+
+class CostUtility:
+    """Distance cost plus a task-allocation utility (predecessor's CE: w_d = 1, w_t = 10):
+    minimise w_d * distance + w_t * penalty(near a teammate's goal) over exploration frontiers."""
+    name = "cost_utility"
+
+    def __init__(self, w_distance: float = 1.0, w_task: float = 10.0, radius: float = 15.0):
+        self.w_d, self.w_t, self.radius = w_distance, w_task, radius
+
+    def choose(self, obs, env) -> int:
+        fr = obs.frontiers
+        d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
+        score = self.w_d * d + self.w_t * task_penalty(fr.xy, _teammate_goals(env, obs.robot),
+                                                       self.radius)
+        if (fr.kind == EXPLORATION).any():
+            score = np.where(fr.kind == EXPLORATION, score, np.inf)
+        return int(np.argmin(score))

@@ -289,7 +289,7 @@ class TeamEnv:
                         self.maps[r].observe_covariance(key, pose, cov)
                 self.ingested[r, s] = max(lo, hi)
 
-    def _covariances(self, keys: list[int]) -> np.ndarray:
+    def covariances(self, keys: list[int]) -> np.ndarray:
         """Marginal covariances (k, d, d) of `keys` (all poses or all landmarks), cached between
         material updates: odometry steps and new landmarks leave the marginals of existing
         variables unchanged, and smaller information gains are below the refresh threshold."""
@@ -332,12 +332,12 @@ class TeamEnv:
         flat = np.concatenate(poses)
         start = np.cumsum([0] + [len(p) for p in poses])
         obs_robot, obs_index = decode_pose_keys(vm.observers)
-        obs_cov = self._covariances(vm.observers)
+        obs_cov = self.covariances(vm.observers)
         vm.refresh(flat[start[obs_robot] + obs_index], obs_cov)
         graph_keys = [pose_keys(s, rows_of[s]) for s in traj_idx]
-        traces = [np.einsum("kii->k", self._covariances(ks)) if ks else np.empty(0)
+        traces = [np.einsum("kii->k", self.covariances(ks)) if ks else np.empty(0)
                   for ks in graph_keys]
-        lm_cov = self._covariances([landmark_key(j) for j in lm_ids.tolist()])
+        lm_cov = self.covariances([landmark_key(j) for j in lm_ids.tolist()])
         fr = find_frontiers(vm, slam.current[r], lm_ids, lm_xy, local.goals,
                             self.frontier_params)
 
