@@ -46,6 +46,13 @@ class Stage:
     code: tuple[str, ...]          # source files or folders, relative to the package root
     run: Callable[..., None]
     resumable: bool = False
+    # Runs of other stages under other configs that this stage also reads, as
+    # {label: (stage name, config)}: e.g. the maps stage for the extra map sets of the evaluation
+    # grid. They get their own keys and folders and enter this stage's key and inputs by label.
+    variants: Callable[[Config], dict] | None = None
+    # Dotted config keys that cannot change the output (how it is executed: worker counts, a
+    # cluster address) and so stay out of the key.
+    exclude: tuple[str, ...] = ()
 
 
 def _hash(obj) -> str:
@@ -87,10 +94,40 @@ class Pipeline:
         st = self.stages[name]
         return {
             "stage": name,
-            "config": {s: section(cfg, s) for s in st.sections},
-            "inputs": {i: self.key(i, cfg) for i in st.inputs},
+            "config": self.config_of(name, cfg),
+            "inputs": self.input_keys(name, cfg),
             "code": code_fingerprint(st.code, self.code_root),
         }
+
+    def config_of(self, name: str, cfg: Config) -> dict:
+        """The config sections the stage reads, less its `exclude` keys."""
+        st = self.stages[name]
+        out = {s: section(cfg, s) for s in st.sections}
+        for dotted in st.exclude:
+            head, _, rest = dotted.partition(".")
+            node = out.get(head)
+            parts = rest.split(".")
+            for p in parts[:-1]:
+                node = node.get(p) if isinstance(node, dict) else None
+            if isinstance(node, dict):
+                node.pop(parts[-1], None)
+        return out
+
+    def _variants(self, name: str, cfg: Config) -> dict:
+        st = self.stages[name]
+        return st.variants(cfg) if st.variants is not None else {}
+
+    def input_keys(self, name: str, cfg: Config) -> dict:
+        keys = {i: self.key(i, cfg) for i in self.stages[name].inputs}
+        for label, (stage, vcfg) in self._variants(name, cfg).items():
+            keys[label] = self.key(stage, vcfg)
+        return keys
+
+    def input_folders(self, name: str, cfg: Config) -> dict:
+        folders = {i: self.folder(i, cfg) for i in self.stages[name].inputs}
+        for label, (stage, vcfg) in self._variants(name, cfg).items():
+            folders[label] = self.folder(stage, vcfg)
+        return folders
 
     def key(self, name: str, cfg: Config) -> str:
         return _hash(self.key_material(name, cfg))[:KEY_LENGTH]
@@ -118,6 +155,8 @@ class Pipeline:
     def ensure(self, name: str, cfg: Config, log=print) -> Path:
         """Run `name` and what it needs, each only if not cached; the artifact folder of `name`."""
         for n in self.upstream(name):
+            for stage, vcfg in self._variants(n, cfg).values():
+                self.ensure(stage, vcfg, log)
             self._ensure_one(n, cfg, log)
         return self.folder(name, cfg)
 
@@ -133,7 +172,7 @@ class Pipeline:
         tmp.mkdir()
         started = time.time()
         try:
-            inputs = {i: self.folder(i, cfg) for i in st.inputs}
+            inputs = self.input_folders(name, cfg)
             work = final.parent / f".work-{final.name}"
             if st.resumable:
                 work.mkdir(exist_ok=True)
@@ -146,8 +185,8 @@ class Pipeline:
                 "stage": name,
                 "key": final.name,
                 "config_name": cfg.name,
-                "config": {s: section(cfg, s) for s in st.sections},
-                "inputs": {i: self.key(i, cfg) for i in st.inputs},
+                "config": self.config_of(name, cfg),
+                "inputs": self.input_keys(name, cfg),
                 "code": code_fingerprint(st.code, self.code_root),
                 "libraries": library_versions(),
                 "python": sys.version.split()[0],

@@ -3,6 +3,6 @@
 `STAGES` lists them in pipeline order; `pipeline.cache.Pipeline` runs them.
 """
 
-from pipeline.stages import maps, train
+from pipeline.stages import evaluate, maps, train
 
-STAGES = {st.name: st for st in (maps.STAGE, train.STAGE)}
+STAGES = {st.name: st for st in (maps.STAGE, train.STAGE, evaluate.STAGE)}

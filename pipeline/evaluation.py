@@ -1,0 +1,144 @@
+"""The evaluation grid and one evaluation episode (library code: no file I/O).
+
+`grid(cfg, map_sets)` lists the episodes: the base cell (every method in evaluate.methods, the
+default team size, perfect communication, the main map set) plus every cell of every sweep, each
+on every map of its set and every evaluation seed, without duplicates, in a fixed order.
+
+The episode seed depends only on (map set, map, seed index), so every method, team size and
+communication setting sees the same starts and the same noise streams on a given map and seed:
+comparisons are paired. `run_task` never raises: an episode that fails is returned as a row with
+`why = "error: ..."` and no metrics.
+"""
+
+import dataclasses
+import io
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.agents.baselines import CostUtility, NearestFrontier, RandomFrontier
+from pipeline.agents.em import EMPlanner
+from pipeline.agents.gcn_dqn import NetParams, QNetwork
+from pipeline.agents.training import GreedyPolicy
+from pipeline.config import CommSetting, Config, SimConfig
+from pipeline.sim.episode import TeamEnv
+from pipeline.sim.reward import RewardParams
+from pipeline.sim.rollout import run_episode
+from pipeline.sim.world import MapSpec
+
+PERFECT = CommSetting("perfect", 0.0, 0.0, 0)
+NO_COMM = CommSetting("none", 0.0, 1.0, 0)
+
+
+@dataclass(frozen=True)
+class EvalTask:
+    method: str
+    map_set: str
+    map_index: int
+    seed_index: int
+    episode_seed: int
+    team_size: int
+    comm: CommSetting
+    world: MapSpec
+    sim: SimConfig
+    reward: RewardParams
+    net: NetParams
+    weights: bytes | None          # the learned policy's state_dict, serialised
+
+
+def episode_seed(base_seed: int, map_set: str, map_index: int, seed_index: int) -> int:
+    set_id = int.from_bytes(map_set.encode()[:8].ljust(8, b"\0"), "little")
+    return int(np.random.SeedSequence([base_seed, set_id, map_index, seed_index])
+               .generate_state(1, np.uint32)[0])
+
+
+def cells(cfg: Config) -> list[tuple[str, int, str, str]]:
+    """(method, team size, comm name, map set) of the grid's cells, base cell first."""
+    ev = cfg.evaluate
+    out = [(m, cfg.sim.team_size, "perfect", "main") for m in ev.methods]
+    for sw in ev.sweeps:
+        for ms in sw.map_sets:
+            for c in sw.comms:
+                for n in sw.team_sizes:
+                    for m in sw.methods:
+                        out.append((m, n, c, ms))
+    seen, unique = set(), []
+    for c in out:
+        if c not in seen:
+            seen.add(c)
+            unique.append(c)
+    return unique
+
+
+def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: bytes | None,
+         rp: RewardParams, net: NetParams) -> list[EvalTask]:
+    comms = {"perfect": PERFECT, **{c.name: c for c in cfg.evaluate.comm_settings}}
+    tasks = []
+    for method, n, comm, ms in cells(cfg):
+        for world in map_sets[ms]:
+            for s in range(cfg.evaluate.seeds):
+                tasks.append(EvalTask(
+                    method=method, map_set=ms, map_index=world.index, seed_index=s,
+                    episode_seed=episode_seed(cfg.evaluate.base_seed, ms, world.index, s),
+                    team_size=n, comm=NO_COMM if method == "learned_nocomm" else comms[comm],
+                    world=world, sim=cfg.sim, reward=rp, net=net,
+                    weights=weights if method.startswith("learned") else None))
+    return tasks
+
+
+def load_q(net: NetParams, weights: bytes) -> QNetwork:
+    q = QNetwork(net)
+    q.load_state_dict(torch.load(io.BytesIO(weights), weights_only=True))
+    q.eval()
+    return q
+
+
+def make_policy(task: EvalTask):
+    if task.method in ("learned", "learned_nocomm"):
+        if task.weights is None:
+            raise ValueError(f"method {task.method} needs trained weights")
+        return GreedyPolicy(load_q(task.net, task.weights))
+    return {
+        "nearest": NearestFrontier, "random": lambda: RandomFrontier(seed=task.episode_seed),
+        "cost_utility": CostUtility, "em": EMPlanner,
+    }[task.method]()
+
+
+def _sim_for(task: EvalTask) -> SimConfig:
+    c = task.comm
+    return dataclasses.replace(task.sim, team_size=task.team_size, comms=dataclasses.replace(
+        task.sim.comms, range=c.range, drop=c.drop, delay=c.delay))
+
+
+def run_task(task: EvalTask, policy_factory=make_policy) -> tuple[dict, list[dict]]:
+    """One evaluation episode: (its row for episodes.csv, its rows for decisions.csv)."""
+    row = {"method": task.method, "map_set": task.map_set, "map": task.map_index,
+           "seed": task.seed_index, "episode_seed": task.episode_seed,
+           "team_size": task.team_size, "comm": task.comm.name}
+    eid = (f"{task.method}|{task.map_set}|{task.map_index}|{task.seed_index}|"
+           f"{task.team_size}|{task.comm.name}")
+    row["episode_id"] = eid
+    try:
+        torch.set_num_threads(1)
+        policy = policy_factory(task)
+        env = TeamEnv(task.world, _sim_for(task))
+        s = run_episode(env, policy, seed=task.episode_seed, rp=task.reward, keep_records=True)
+    except Exception as err:  # recorded, never raised: a failed episode is a row, not a gap
+        last = traceback.extract_tb(err.__traceback__)[-1]
+        row.update({"why": f"error: {type(err).__name__}: {err} "
+                           f"({last.filename.rsplit('/', 1)[-1]}:{last.lineno})",
+                    "success": False, "failed": True})
+        return row, []
+    dec_ms = [r["decision_ms"] for r in s.records]
+    row.update({
+        "exploration_ratio": s.eta, "rmse_pose": s.rmse_pose, "rmse_landmark": s.rmse_landmark,
+        "sigma_max_robot": float(s.sigma.max()), "distance_total": float(s.distance.sum()),
+        "distance_max": float(s.distance.max()), "steps": s.steps, "decisions": s.decisions,
+        "success": bool(s.eta >= task.reward.eta_min), "why": s.why, "failed": False,
+        "return_mean": float(s.returns.mean()),
+        "decision_ms": float(np.mean(dec_ms)) if dec_ms else float("nan"),
+    })
+    records = [{"episode_id": eid, "method": task.method, **r} for r in s.records]
+    return row, records

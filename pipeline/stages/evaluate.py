@@ -1,0 +1,61 @@
+"""evaluate: the learned policy and the baselines over the evaluation grid.
+
+Writes `episodes.csv` (one row per episode, failures included with why) and `decisions.csv` (one
+row per decision of each robot, with the deciding robot's pose error and marginal covariance).
+Episodes run through one executor interface (evaluate.executor: a local process pool, or Dask).
+"""
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from pipeline.agents.training import net_params, reward_params
+from pipeline.cache import Stage
+from pipeline.config import Config
+from pipeline.evaluation import grid, run_task
+from pipeline.parallel import make_executor
+from pipeline.stages import maps as maps_stage
+
+EXECUTION_KEYS = ("evaluate.executor", "evaluate.workers", "evaluate.scheduler")
+
+
+def map_set_configs(cfg: Config) -> dict:
+    """The maps stage under the config of each extra map set: {label: ("maps", config)}."""
+    out = {}
+    for ms in cfg.evaluate.map_sets:
+        m = dataclasses.replace(cfg.maps, size=ms.size, landmarks=ms.landmarks)
+        out[f"maps:{ms.name}"] = ("maps", dataclasses.replace(cfg, maps=m))
+    return out
+
+
+def run(cfg: Config, inputs: dict, out: Path) -> None:
+    sets = {"main": maps_stage.load(inputs["maps"])}
+    for ms in cfg.evaluate.map_sets:
+        sets[ms.name] = maps_stage.load(inputs[f"maps:{ms.name}"])
+    weights = (Path(inputs["train"]) / "policy.pt").read_bytes()
+    tasks = grid(cfg, sets, weights, reward_params(cfg), net_params(cfg))
+    ev = cfg.evaluate
+    executor = make_executor(ev.executor, ev.workers, ev.scheduler)
+    results = executor.map(run_task, tasks, progress="evaluate")
+    episodes = pd.DataFrame([row for row, _ in results])
+    decisions = pd.DataFrame([r for _, recs in results for r in recs])
+    episodes.to_csv(out / "episodes.csv", index=False)
+    decisions.to_csv(out / "decisions.csv", index=False)
+    failed = int(episodes["failed"].sum())
+    print(f"evaluate: {len(episodes)} episodes, {len(decisions)} decisions, {failed} failed",
+          file=sys.stderr)
+    if failed:
+        for why in episodes.loc[episodes["failed"], "why"].unique()[:5]:
+            print(f"  {why}", file=sys.stderr)
+        if ev.strict:
+            raise RuntimeError(f"{failed} evaluation episodes failed (evaluate.strict=true)")
+
+
+STAGE = Stage(name="evaluate", area="results",
+              sections=("evaluate", "sim", "train.reward", "train.net"),
+              inputs=("maps", "train"),
+              code=("stages/evaluate.py", "evaluation.py", "parallel.py", "agents", "sim",
+                    "mapping"),
+              run=run, variants=map_set_configs, exclude=EXECUTION_KEYS)

@@ -1,0 +1,183 @@
+"""Evaluation: paired episodes, baseline behaviour, failures as rows, executors agree."""
+
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.agents.baselines import CostUtility, NearestFrontier
+from pipeline.agents.em import EMPlanner, propagate_straight
+from pipeline.agents.training import net_params, reward_params
+from pipeline.config import load_config
+from pipeline.evaluation import cells, grid, run_task
+from pipeline.mapping.frontiers import EXPLORATION, REVISIT, Frontiers
+from pipeline.parallel import DaskExecutor, LocalExecutor
+from pipeline.sim.episode import Observation, TeamEnv
+from pipeline.sim.world import generate_maps
+
+
+@pytest.fixture(scope="module")
+def smoke():
+    return load_config("smoke", ["evaluate.methods=[nearest,random,cost_utility,em]"])
+
+
+@pytest.fixture(scope="module")
+def tasks(smoke):
+    sets = {"main": generate_maps(smoke.maps)}
+    return grid(smoke, sets, None, reward_params(smoke), net_params(smoke))
+
+
+def test_grid_is_the_product_without_duplicates(paper_cfg):
+    cfg = load_config("paper")
+    c = cells(cfg)
+    assert len(c) == len(set(c))
+    assert {m for m, *_ in c} == set(cfg.evaluate.methods)
+
+
+def test_paired_methods_see_the_same_start_and_noise(tasks):
+    a = next(t for t in tasks if t.method == "nearest" and t.map_index == 1)
+    b = next(t for t in tasks if t.method == "random" and t.map_index == 1)
+    assert a.episode_seed == b.episode_seed and a.world is b.world
+    noises = []
+    for task, goal in ((a, np.array([30.0, 30.0])), (b, np.array([8.0, 30.0]))):
+        env = TeamEnv(task.world, task.sim)
+        seen = []
+        add = env.slam.add_odometry if hasattr(env, "slam") else None
+        ready, _ = env.reset(seed=task.episode_seed)
+        orig = env.slam.add_odometry
+
+        def spy(r, z, orig=orig, env=env, seen=seen):
+            seen.append(z.copy())
+            orig(r, z)
+
+        env.slam.add_odometry = spy
+        start = env.slam.current.copy()
+        truths = []
+        for _ in range(5):
+            prev = env.truth[:, env.t].copy()
+            env._advance()
+            truths.append((prev, env.truth[:, env.t].copy()))
+        # the noise realised: measured odometry minus the true motion
+        from pipeline.sim.robot import between1
+        noise = [seen[3 * k + r] - between1(p[r], q[r]) for k, (p, q) in enumerate(truths)
+                 for r in range(3)]
+        noises.append((start, np.array(noise)))
+        del add
+    np.testing.assert_array_equal(noises[0][0], noises[1][0])
+    np.testing.assert_allclose(noises[0][1], noises[1][1], atol=1e-9)
+
+
+def _obs(env, xy, kind, owner, pose_cov=None):
+    fr = Frontiers(xy=np.asarray(xy, float), kind=np.asarray(kind), owner=np.asarray(owner),
+                   cov=np.tile(np.eye(2), (len(xy), 1, 1)))
+    o = env.observe(0)
+    return Observation(robot=0, graph=o.graph, frontiers=fr, pose=env.slam.current[0].copy(),
+                       pose_cov=env.slam.current_cov[0] if pose_cov is None else pose_cov,
+                       eta=o.eta)
+
+
+@pytest.fixture
+def env(paper_world, paper_cfg):
+    e = TeamEnv(paper_world, paper_cfg.sim)
+    e.reset(seed=0)
+    return e
+
+
+def test_nearest_picks_the_nearest(env):
+    p = env.slam.current[0, :2]
+    obs = _obs(env, [p + [10, 0], p + [0, 4], p + [-3, 0]], [EXPLORATION, EXPLORATION, REVISIT],
+               [0, 1, 2])
+    assert NearestFrontier().choose(obs, env) == 1   # nearest exploration frontier
+
+
+def test_cost_utility_avoids_a_teammates_goal(env):
+    p = env.slam.current[0, :2]
+    env.comms.latest[0][1].payload.goal[:] = p + [5.0, 0.0]  # teammate 1 heads there
+    obs = _obs(env, [p + [5.0, 0.5], p + [-7.0, 0.0]], [EXPLORATION, EXPLORATION], [0, 1])
+    assert NearestFrontier().choose(obs, env) == 0
+    assert CostUtility().choose(obs, env) == 1
+
+
+def test_em_prefers_a_revisit_when_the_pose_is_uncertain(env):
+    """Constructed case: the robot is 15 m from a mapped landmark whose surroundings were mapped
+    with a mediocre pose (cell covariance I), and can explore fresh ground (prior cells)
+    instead. With a large pose covariance only the revisit, whose landmark observation shrinks
+    the pose covariance, can improve the map; with a certain pose, fresh ground wins."""
+    w = env.world
+    target = w.landmarks[np.argmin(np.linalg.norm(w.landmarks - w.starts[0, :2], axis=1))]
+    ready = [0, 1, 2]
+    while not env.slam.landmarks:  # drive toward the nearest landmark until it is mapped
+        ready, *_ = env.step({r: target + [2.5, 0.0] for r in ready})
+    lm_id = next(iter(env.slam.landmarks))
+    env.observe(0)
+    lm = env.landmark_xy[lm_id]
+    vm = env.maps[0]
+    away = np.array([1.0, 0.0]) if lm[0] < 40 else np.array([-1.0, 0.0])
+    here = lm + 15.0 * away
+    revisit = lm + 3.0 * away
+    explore = here + 8.0 * np.array([0.0, 1.0 if lm[1] < 40 else -1.0])
+    near = vm.cells_in_range(np.r_[revisit, 0.0])
+    vm.info[near] = np.eye(2)          # mapped earlier, with a mediocre pose
+    fresh = vm.cells_in_range(np.r_[explore, 0.0])
+    vm.info[np.setdiff1d(fresh, near)] = vm.prior_info
+    em = EMPlanner(w_distance=0.0, w_task=0.0)
+
+    def pick(pose_cov):
+        obs = _obs(env, [explore, revisit], [EXPLORATION, REVISIT], [0, lm_id],
+                   pose_cov=pose_cov)
+        obs.pose[:] = [*here, 0.0]
+        return em.choose(obs, env)
+
+    assert pick(np.diag([4.0, 4.0, 0.05])) == 1
+    assert pick(np.diag([1e-4, 1e-4, 1e-6])) == 0
+
+
+def test_em_closed_form_propagation_matches_the_step_recursion():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(3, 3))
+    P0 = A @ A.T
+    th = np.array([0.3, -1.2])
+    n = np.array([7, 12])
+    P = propagate_straight(P0, th, n, 0.05, 0.01)
+    for k in range(2):
+        c, s = np.cos(th[k]), np.sin(th[k])
+        F = np.array([[1, 0, -s], [0, 1, c], [0, 0, 1]])
+        G = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        Q = np.diag([0.05 ** 2, 0.05 ** 2, 0.01 ** 2])
+        R = P0.copy()
+        for _ in range(n[k]):
+            R = F @ R @ F.T + G @ Q @ G.T
+        np.testing.assert_allclose(P[k], R, rtol=1e-10, atol=1e-12)
+
+
+class _Crash:
+    def choose(self, obs, env):
+        raise RuntimeError("policy exploded")
+
+
+def test_a_crashing_policy_gives_an_error_row(tasks):
+    row, records = run_task(tasks[0], policy_factory=lambda t: _Crash())
+    assert row["failed"] and row["why"].startswith("error: RuntimeError: policy exploded")
+    assert records == []
+
+
+def _summarise(results):
+    eps = pd.DataFrame([r for r, _ in results])
+    dec = pd.DataFrame([d for _, recs in results for d in recs])
+    return eps.drop(columns=["decision_ms"]), dec.drop(columns=["decision_ms"])
+
+
+def test_one_and_two_workers_and_dask_agree(tasks):
+    sub = tasks[:6]
+    one = _summarise(LocalExecutor(1).map(run_task, sub))
+    two = _summarise(LocalExecutor(2).map(run_task, sub))
+    pd.testing.assert_frame_equal(one[0], two[0])
+    pd.testing.assert_frame_equal(one[1], two[1])
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        dask = _summarise(DaskExecutor(client).map(run_task, sub))
+    pd.testing.assert_frame_equal(one[0], dask[0])
+    pd.testing.assert_frame_equal(one[1], dask[1])
