@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         from pipeline.stages import bench
         return bench.main(cfg)
     if args.command == "all":
-        targets = list(STAGES)
+        targets = [list(STAGES)[-1]]  # the last stage needs every other one
     elif args.command in STAGES:
         targets = [args.command]
     else:

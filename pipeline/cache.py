@@ -53,6 +53,8 @@ class Stage:
     # Dotted config keys that cannot change the output (how it is executed: worker counts, a
     # cluster address) and so stay out of the key.
     exclude: tuple[str, ...] = ()
+    # Where the human-facing copy of the artifacts goes: "<publish>/<config name>/" (or None).
+    publish: str | None = None
 
 
 def _hash(obj) -> str:
@@ -158,7 +160,25 @@ class Pipeline:
             for stage, vcfg in self._variants(n, cfg).values():
                 self.ensure(stage, vcfg, log)
             self._ensure_one(n, cfg, log)
+            if self.stages[n].publish:
+                self.publish(n, cfg, log)
         return self.folder(name, cfg)
+
+    def publish(self, name: str, cfg: Config, log=print) -> Path:
+        """Copy a finished stage's files to <root>/<publish>/<config name>/, replacing what was
+        there only once the new copy is complete."""
+        src = self.folder(name, cfg)
+        dst = self.root / self.stages[name].publish / cfg.name
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dst.parent / f".tmp-{cfg.name}-{os.getpid()}-{secrets.token_hex(4)}"
+        shutil.copytree(src, tmp)
+        old = dst.parent / f".old-{cfg.name}-{os.getpid()}-{secrets.token_hex(4)}"
+        if dst.exists():
+            os.rename(dst, old)
+        os.rename(tmp, dst)
+        shutil.rmtree(old, ignore_errors=True)
+        log(f"{name}: published to {self._shown(dst)}")
+        return dst
 
     def _ensure_one(self, name: str, cfg: Config, log) -> Path:
         final = self.folder(name, cfg)

@@ -264,6 +264,10 @@ class DQNConfig:
     # Linear decay of epsilon over this fraction of the training decisions.
     eps_fraction: float = spec(0.5, gt=0.0, le=1.0)
     double: bool = True
+    # The learner sees rewards times this factor (ours: 0.1, so the paper's -100/+300 bonuses
+    # give Q values of tens, where the Huber loss is still quadratic for typical TD errors);
+    # logged returns are the paper's, unscaled.
+    reward_scale: float = spec(0.1, gt=0.0)
 
 
 @dataclass
@@ -345,6 +349,38 @@ class EvaluateConfig:
 
 
 # --------------------------------------------------------------------------------------------------
+# tables, figures, diff
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class TablesConfig:
+    # Bootstrap resamples for the 95 % intervals, and the seed of their generator.
+    bootstrap: int = spec(2000, ge=100)
+    seed: int = spec(0, ge=0)
+
+
+@dataclass
+class FiguresConfig:
+    # Moving-average window (episodes) of the Fig. 4 learning curve.
+    smooth: int = spec(20, ge=1)
+    # Distance bins of the metric-vs-distance figures, m.
+    distance_bin: float = spec(20.0, gt=0.0)
+    dpi: int = spec(200, ge=50)
+
+
+@dataclass
+class DiffConfig:
+    # |new - old| <= atol + rtol |old| passes. Deterministic metrics (maps, non-learned methods)
+    # must repeat to round-off on one machine; learned-policy metrics may move with
+    # floating-point noise across machines and thread counts, so they get a looser band that
+    # still catches a real regression; timings are shown but never flagged.
+    rtol: float = spec(1e-6, ge=0.0)
+    atol: float = spec(1e-9, ge=0.0)
+    learned_rtol: float = spec(0.05, ge=0.0)
+    learned_atol: float = spec(0.02, ge=0.0)
+    ignore: list[str] = spec(["decision_ms"])
+
+
+# --------------------------------------------------------------------------------------------------
 # bench: `make bench`
 # --------------------------------------------------------------------------------------------------
 @dataclass
@@ -361,6 +397,9 @@ class Config:
     sim: SimConfig = field(default_factory=SimConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    tables: TablesConfig = field(default_factory=TablesConfig)
+    figures: FiguresConfig = field(default_factory=FiguresConfig)
+    diff: DiffConfig = field(default_factory=DiffConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
 
 

@@ -10,6 +10,7 @@ comparisons are paired. `run_task` never raises: an episode that fails is return
 `why = "error: ..."` and no metrics.
 """
 
+import copy
 import dataclasses
 import io
 import traceback
@@ -142,3 +143,49 @@ def run_task(task: EvalTask, policy_factory=make_policy) -> tuple[dict, list[dic
     })
     records = [{"episode_id": eid, "method": task.method, **r} for r in s.records]
     return row, records
+
+
+@dataclass
+class Snapshot:
+    """What a figure of one decision needs: the deciding robot's virtual map and the team's
+    estimated trajectories and landmarks, its pose and the goal it chose."""
+    decision: int
+    robot: int
+    step: int
+    vm: object
+    landmarks: np.ndarray
+    trajectories: list
+    pose: np.ndarray
+    goal: np.ndarray
+    kind: int
+
+
+class _Capturing:
+    def __init__(self, inner, at: set[int]):
+        self.inner, self.at, self.count, self.snaps = inner, set(at), 0, {}
+
+    def reset(self, env) -> None:
+        if hasattr(self.inner, "reset"):
+            self.inner.reset(env)
+
+    def choose(self, obs, env) -> int:
+        a = self.inner.choose(obs, env)
+        if self.count in self.at:
+            poses, lms = env.slam.estimate()
+            self.snaps[self.count] = Snapshot(
+                decision=self.count, robot=obs.robot, step=env.t,
+                vm=copy.deepcopy(env.maps[obs.robot]),
+                landmarks=np.array([lms[j] for j in sorted(lms)]).reshape(-1, 2),
+                trajectories=[p[:, :2].copy() for p in poses], pose=obs.pose.copy(),
+                goal=obs.frontiers.xy[a].copy(), kind=int(obs.frontiers.kind[a]))
+        self.count += 1
+        return a
+
+
+def replay(task: EvalTask, decisions: set[int]) -> dict[int, Snapshot]:
+    """Re-run an evaluation episode (deterministic) and snapshot the given decisions."""
+    torch.set_num_threads(1)
+    policy = _Capturing(make_policy(task), decisions)
+    run_episode(TeamEnv(task.world, _sim_for(task)), policy, seed=task.episode_seed,
+                rp=task.reward)
+    return policy.snaps

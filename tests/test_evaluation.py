@@ -19,7 +19,8 @@ from pipeline.sim.world import generate_maps
 
 @pytest.fixture(scope="module")
 def smoke():
-    return load_config("smoke", ["evaluate.methods=[nearest,random,cost_utility,em]"])
+    return load_config("smoke", ["evaluate.methods=[nearest,random,cost_utility,em]",
+                                 "evaluate.sweeps=[]"])
 
 
 @pytest.fixture(scope="module")

@@ -80,6 +80,7 @@ class Trainer:
         self.cfg = cfg
         self.rp = reward_params(cfg)
         self.p = dqn_params(cfg)
+        self.reward_scale = cfg.train.dqn.reward_scale
         self.dqn = DQN(net_params(cfg), self.p, seed=cfg.train.seed)
         self.buffer = ReplayBuffer(self.p.buffer_size)
         self.rng = np.random.default_rng([cfg.train.seed, 1])  # exploration and minibatches
@@ -93,8 +94,8 @@ class Trainer:
         return self.decisions >= self.cfg.train.decisions
 
     def _on_transition(self, tr) -> None:
-        self.buffer.add(Transition(tr.state, tr.action, tr.reward, tr.next_state, tr.terminated,
-                                   self.p.gamma))
+        self.buffer.add(Transition(tr.state, tr.action, tr.reward * self.reward_scale,
+                                   tr.next_state, tr.terminated, self.p.gamma))
         self.decisions += 1
         if len(self.buffer) >= max(self.p.learning_starts, self.p.batch_size) and \
                 self.decisions % self.p.train_every == 0:

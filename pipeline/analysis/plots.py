@@ -1,66 +1,13 @@
 """One function per figure, one style. Each returns a matplotlib Figure; callers save it."""
 
-import math
-
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import EllipseCollection  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
 
-STYLE = {
-    "font.size": 8,
-    "axes.titlesize": 8,
-    "axes.labelsize": 8,
-    "legend.fontsize": 7,
-    "xtick.labelsize": 7,
-    "ytick.labelsize": 7,
-    "figure.dpi": 150,
-    "savefig.bbox": "tight",
-}
-ROBOT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink",
-                 "tab:olive", "tab:cyan")
-
-
-def draw_map(ax, spec, title: str | None = None) -> None:
-    """Walls, boundary band, landmarks (obstacle discs with a cross) and robot starts of a MapSpec."""
-    s, b = spec.size, spec.boundary_band
-    ax.add_patch(plt.Rectangle((0, 0), s, s, fill=False, lw=1.0, color="black"))
-    if b > 0:
-        ax.add_patch(plt.Rectangle((b, b), s - 2 * b, s - 2 * b, fill=False, lw=0.5, ls=":",
-                                   color="grey"))
-    for x, y in spec.landmarks:
-        ax.add_patch(Circle((x, y), spec.landmark_radius, color="0.6", lw=0))
-    if len(spec.landmarks):
-        ax.plot(spec.landmarks[:, 0], spec.landmarks[:, 1], "kx", ms=3, mew=0.8)
-    for r, (x, y, th) in enumerate(spec.starts):
-        c = ROBOT_COLOURS[r % len(ROBOT_COLOURS)]
-        ax.plot(x, y, "o", ms=2.5, color=c)
-        ax.arrow(x, y, 2.0 * math.cos(th), 2.0 * math.sin(th), width=0.15, head_width=0.9,
-                 color=c, lw=0)
-    ax.set_xlim(-1, s + 1)
-    ax.set_ylim(-1, s + 1)
-    ax.set_aspect("equal")
-    ax.axis("off")
-    if title:
-        ax.set_title(title)
-
-
-def map_grid(specs, cols: int = 5):
-    """All maps of a set in a grid, for the maps stage's preview."""
-    with plt.rc_context(STYLE):
-        n = len(specs)
-        cols = max(1, min(cols, n))
-        rows = math.ceil(n / cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(1.6 * cols, 1.6 * rows), squeeze=False)
-        for ax in axes.flat[n:]:
-            ax.axis("off")
-        for ax, spec in zip(axes.flat, specs):
-            draw_map(ax, spec, title=f"map {spec.index}")
-        fig.tight_layout()
-    return fig
+from pipeline.analysis.style import ROBOT_COLOURS, STYLE  # noqa: E402
 
 
 def covariance_ellipses(cov: np.ndarray, scale: float = 1.0):
@@ -111,5 +58,120 @@ def virtual_map_figure(vm, landmarks=None, trajectories=(), current=None, goal=N
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(figsize=(3.4, 3.4))
         draw_virtual_map(ax, vm, landmarks, trajectories, current, goal, title)
+        fig.tight_layout()
+    return fig
+
+
+METHOD_ORDER = ("learned", "learned_nocomm", "em", "cost_utility", "nearest", "random")
+
+
+def _methods(present) -> list[str]:
+    present = list(dict.fromkeys(present))
+    return [m for m in METHOD_ORDER if m in present] + [m for m in present
+                                                       if m not in METHOD_ORDER]
+
+
+def _colour(method: str, i: int) -> str:
+    return ROBOT_COLOURS[(METHOD_ORDER.index(method) if method in METHOD_ORDER else i) % 8]
+
+
+def learning_curve(log, smooth: int):
+    """Fig. 4: mean accumulated reward per episode against training decisions; the raw returns
+    faint, their moving average bold, a band of +- one rolling standard deviation (a band across
+    training seeds when the log holds several, column `seed`)."""
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(3.4, 2.4))
+        groups = log.groupby("seed") if "seed" in log else [(0, log)]
+        for i, (_, g) in enumerate(groups):
+            x = g["decisions_total"].to_numpy()
+            y = g["return_mean"].to_numpy()
+            ax.plot(x, y, color="0.75", lw=0.5)
+            w = max(1, min(smooth, len(y)))
+            m = np.convolve(y, np.ones(w) / w, mode="valid")
+            sd = np.array([y[k:k + w].std() for k in range(len(m))])
+            xm = x[w - 1:]
+            ax.plot(xm, m, color="tab:blue", lw=1.2, label="moving average" if i == 0 else None)
+            ax.fill_between(xm, m - sd, m + sd, color="tab:blue", alpha=0.2, lw=0)
+        ax.set_xlabel("training decisions")
+        ax.set_ylabel("mean return per episode")
+        ax.legend(loc="lower right")
+        fig.tight_layout()
+    return fig
+
+
+def revisit_before_after(before, after):
+    """Fig. 5: a revisit decision (left) and the map at the robot's next decision (right)."""
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, 2, figsize=(6.8, 3.4))
+        for ax, snap, title in ((axes[0], before, f"decision at step {before.step}"),
+                                (axes[1], after, f"next decision, step {after.step}")):
+            draw_virtual_map(ax, snap.vm, snap.landmarks, snap.trajectories, snap.pose,
+                             before.goal if snap is before else None, title=title)
+        fig.tight_layout()
+    return fig
+
+
+def metric_vs_distance(decisions, metric: str, label: str, bin_m: float):
+    """Median and interquartile band of a per-decision metric against team distance travelled,
+    per method."""
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(3.4, 2.4))
+        for i, m in enumerate(_methods(decisions["method"])):
+            d = decisions[decisions["method"] == m]
+            b = (d["distance_team"] // bin_m) * bin_m + bin_m / 2
+            q = d.groupby(b)[metric].quantile([0.25, 0.5, 0.75]).unstack()
+            if q.empty:
+                continue
+            c = _colour(m, i)
+            ax.plot(q.index, q[0.5], color=c, lw=1.0, label=m)
+            ax.fill_between(q.index, q[0.25], q[0.75], color=c, alpha=0.15, lw=0)
+        ax.set_xlabel("team distance travelled (m)")
+        ax.set_ylabel(label)
+        ax.legend(ncol=2)
+        fig.tight_layout()
+    return fig
+
+
+def final_metrics(summary, metrics=(("exploration_ratio", "exploration ratio"),
+                                    ("success_rate", "success rate"),
+                                    ("rmse_pose", "pose RMSE (m)"))):
+    """Final metrics with their 95 % intervals, one panel per metric, one bar per method."""
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, len(metrics), figsize=(6.8, 2.2))
+        for ax, (metric, label) in zip(np.atleast_1d(axes), metrics):
+            s = summary[summary["metric"] == metric].set_index("method")
+            ms = _methods(s.index)
+            y = s.loc[ms, "mean"].to_numpy(float)
+            err = np.abs(np.vstack([y - s.loc[ms, "ci_lo"], s.loc[ms, "ci_hi"] - y]).astype(float))
+            ax.bar(range(len(ms)), y, yerr=np.nan_to_num(err), capsize=2,
+                   color=[_colour(m, i) for i, m in enumerate(ms)])
+            ax.set_xticks(range(len(ms)))
+            ax.set_xticklabels(ms, rotation=45, ha="right")
+            ax.set_title(label)
+        fig.tight_layout()
+    return fig
+
+
+def metric_by(summary, by: str, metric: str, label: str, xlabel: str):
+    """A metric (mean and 95 % interval) against team size or communication setting."""
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(3.4, 2.4))
+        s = summary[summary["metric"] == metric]
+        for i, m in enumerate(_methods(s["method"])):
+            d = s[s["method"] == m].sort_values(by)
+            if len(d) < 2:
+                continue
+            x = np.arange(len(d)) if by == "comm" else d[by].to_numpy()
+            c = _colour(m, i)
+            ax.errorbar(x, d["mean"], yerr=np.nan_to_num(np.abs(np.vstack([
+                d["mean"] - d["ci_lo"], d["ci_hi"] - d["mean"]]).astype(float))), color=c,
+                marker="o", ms=3, lw=1.0, capsize=2, label=m)
+            if by == "comm":
+                ax.set_xticks(x)
+                ax.set_xticklabels(d[by], rotation=30, ha="right")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
         fig.tight_layout()
     return fig

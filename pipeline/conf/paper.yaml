@@ -1,9 +1,30 @@
-# The paper's setting (Huang, Lin, Englot): 20 evaluation maps of 80 m x 80 m with 20 landmarks.
-# Every key not given here takes its default from pipeline/config.py, where each value's origin is
-# commented.
+# The paper's setting (Huang, Lin, Englot): 20 evaluation maps of 80 m x 80 m with 20 landmarks,
+# a team of 3, the paper's sensor and motion noise, reward constants and episode limits. Every key
+# not given here takes its default from pipeline/config.py, where each value's origin is
+# commented (the paper, its predecessors, or our choice and why).
 maps:
   count: 20
   size: 80.0
   landmarks: 20
   # five starts per map so the team-size sweep (2-5 robots) uses a prefix of the same starts
   robots: 5
+train:
+  # 60 000 decisions (~1 400 episodes): the measured budget that fits the 60-minute limit on
+  # 2 cores (README, "Training budget").
+  decisions: 60000
+  heldout_maps: 20
+  threads: 2
+  checkpoint_every: 100
+evaluate:
+  seeds: 1
+  map_sets:
+    # beyond the paper: smaller and larger areas at the same landmark density
+    - {name: small, size: 40.0, landmarks: 5}
+    - {name: large, size: 120.0, landmarks: 45}
+  sweeps:
+    - {name: team_size, methods: [learned, nearest, em], team_sizes: [2, 4, 5],
+       comms: [perfect], map_sets: [main]}
+    - {name: comms, methods: [learned, nearest, cost_utility], team_sizes: [3],
+       comms: [range20, drop50, delay10], map_sets: [main]}
+    - {name: map_size, methods: [learned, nearest, em], team_sizes: [3],
+       comms: [perfect], map_sets: [small, large]}

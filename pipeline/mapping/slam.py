@@ -196,6 +196,10 @@ class TeamSlam:
         self._estimate_cache = (self.version, (out, lms))
         return out, lms
 
+    def pending_point(self, j: int) -> np.ndarray:
+        """The initial estimate of landmark j, added since the last update."""
+        return self._values.atPoint2(landmark_key(j))
+
     def covariance(self, key: int) -> np.ndarray:
         return self.isam.marginalCovariance(key)
 

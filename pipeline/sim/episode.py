@@ -23,8 +23,6 @@ the goal radius. Distances travelled are measured on the ground truth.
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
-
 import numpy as np
 
 from pipeline.config import SimConfig
@@ -42,7 +40,7 @@ CHECK_EVERY = 10  # steps between SLAM-RMSE checks while no robot needs a decisi
 
 
 @dataclass(frozen=True)
-class Snapshot:
+class Broadcast:
     """What a robot broadcasts each step: how much of its trajectory and which landmarks it knows,
     and its current goal. Positions are read from the SLAM estimate when used."""
     n_poses: int
@@ -116,8 +114,6 @@ class TeamEnv:
         self.record_slam = record_slam
         self.vm_params, self.frontier_params = mapping_params(sim, world)
         self.keyframe_every = sim.mapping.keyframe_every
-        self.done_hook: Callable[["TeamEnv"], bool] | None = None
-        self.step_hook: Callable[["TeamEnv"], None] | None = None
 
     # -- episode control -------------------------------------------------------------------------
     def reset(self, seed: int):
@@ -183,8 +179,6 @@ class TeamEnv:
                     events[r] = "reached"
                 elif self.monitors[r].update(d):
                     events[r] = "stuck"
-            if self.step_hook is not None:
-                self.step_hook(self)
             if self.t >= T:
                 self.truncated, self.why = True, "max_steps"
             if events or self.truncated or self.t % CHECK_EVERY == 0:
@@ -238,7 +232,7 @@ class TeamEnv:
             new = [j for j in ids.tolist() if j not in self.slam.landmarks]
             self.slam.add_landmarks(r, ids, b, rng_m)
             for j in new:  # the initial guess, until a decision-time estimate refines it
-                self.landmark_xy[j] = self.slam._values.atPoint2(landmark_key(j))
+                self.landmark_xy[j] = self.slam.pending_point(j)
             self.seen[r, ids] = True
             self.known_lm[r, ids] = True
             pose_idx, lm_ids = self.lm_obs[r]
@@ -246,7 +240,7 @@ class TeamEnv:
             lm_ids.extend(ids.tolist())
 
     def _broadcast(self) -> None:
-        payloads = [Snapshot(self.slam.n_poses[r], self.known_lm[r].copy(), self.goals[r].copy())
+        payloads = [Broadcast(self.slam.n_poses[r], self.known_lm[r].copy(), self.goals[r].copy())
                     for r in range(self.n)]
         self.comms.step(self.t, self.truth[:, self.t], payloads)
         for r in range(self.n):
@@ -422,8 +416,6 @@ class TeamEnv:
             self.terminated, self.why = True, "sigma_max"
         elif self.exploration_ratio() >= self.cfg.episode.eta_min:
             self.terminated, self.why = True, "explored"
-        elif self.done_hook is not None and self.done_hook(self):
-            self.terminated, self.why = True, "done_hook"
 
     def _info(self, events: dict) -> dict:
         return {"t": self.t, "events": events, "why": self.why, "distance": self.distance.copy()}

@@ -44,11 +44,12 @@ class EpisodeSummary:
     records: list[dict] = field(default_factory=list)
 
 
-def _decision_record(env: TeamEnv, r: int, obs, action: int, seconds: float) -> dict:
+def _decision_record(env: TeamEnv, r: int, obs, action: int, seconds: float,
+                     decision: int) -> dict:
     e = env.last_errors
     cov = obs.pose_cov
     return {
-        "robot": r, "step": env.t, "eta": env.exploration_ratio(), "eta_robot": obs.eta,
+        "decision": decision, "robot": r, "step": env.t, "eta": env.exploration_ratio(), "eta_robot": obs.eta,
         "rmse_pose": e["rmse_pose"], "rmse_landmark": e["rmse_landmark"],
         "sigma": float(e["sigma"][r]), "distance": float(env.distance[r]),
         "distance_team": float(env.distance.sum()),
@@ -58,7 +59,8 @@ def _decision_record(env: TeamEnv, r: int, obs, action: int, seconds: float) -> 
         "ex": float(e["current_error"][r, 0]), "ey": float(e["current_error"][r, 1]),
         "etheta": float(e["current_error"][r, 2]),
         "cxx": float(cov[0, 0]), "cxy": float(cov[0, 1]), "cyy": float(cov[1, 1]),
-        "ctt": float(cov[2, 2]), "decision_ms": 1e3 * seconds,
+        "ctt": float(cov[2, 2]), "map_aopt": env.maps[r].a_optimality()[1],
+        "decision_ms": 1e3 * seconds,
     }
 
 
@@ -97,9 +99,9 @@ def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
             goals[r] = obs.frontiers.xy[action]
             pending[r] = (obs.graph, action, float(env.distance[r]), env.explored_area(r),
                           float(env.last_errors["sigma"][r]))
-            decisions += 1
             if keep_records:
-                records.append(_decision_record(env, r, obs, action, seconds))
+                records.append(_decision_record(env, r, obs, action, seconds, decisions))
+            decisions += 1
         ready, term, trunc, _ = env.step(goals)
         if term or trunc:
             for r in sorted(pending):

@@ -3,6 +3,7 @@
 `STAGES` lists them in pipeline order; `pipeline.cache.Pipeline` runs them.
 """
 
-from pipeline.stages import evaluate, maps, train
+from pipeline.stages import evaluate, figures, maps, tables, train
 
-STAGES = {st.name: st for st in (maps.STAGE, train.STAGE, evaluate.STAGE)}
+STAGES = {st.name: st for st in (maps.STAGE, train.STAGE, evaluate.STAGE, tables.STAGE,
+                                 figures.STAGE)}

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from pipeline.analysis.plots import map_grid
+from pipeline.analysis.map_preview import map_grid
 from pipeline.cache import Stage
 from pipeline.config import Config
 from pipeline.sim.world import generate_map, maps_document, maps_from_document
@@ -33,4 +33,4 @@ def load(folder: Path):
 
 
 STAGE = Stage(name="maps", area="data", sections=("maps",), inputs=(),
-              code=("stages/maps.py", "sim/world.py", "analysis/plots.py"), run=run)
+              code=("stages/maps.py", "sim/world.py", "analysis/map_preview.py", "analysis/style.py"), run=run)

@@ -1,0 +1,125 @@
+"""Aggregation of evaluation episodes: means, IQM, stratified bootstrap intervals, probability of
+improvement (rliable conventions: a task is a map, a run is an evaluation seed).
+
+Failed (crashed) episodes are never dropped: they count as unsuccessful in `success_rate` and in
+`n_failed`; the continuous metrics of a cell are over its episodes that produced them.
+"""
+
+import numpy as np
+import pandas as pd
+from scipy.stats import trim_mean
+
+METRICS = ("exploration_ratio", "rmse_pose", "rmse_landmark", "distance_total", "distance_max",
+           "success_rate", "decision_ms")
+HIGHER_IS_BETTER = {"exploration_ratio": True, "success_rate": True, "rmse_pose": False,
+                    "rmse_landmark": False, "distance_total": False, "distance_max": False,
+                    "decision_ms": False}
+CELL = ["method", "team_size", "comm", "map_set"]
+
+
+def iqm(x: np.ndarray) -> float:
+    """Interquartile mean: the 25 % trimmed mean."""
+    x = np.asarray(x, float)
+    return float(trim_mean(x, 0.25)) if len(x) else float("nan")
+
+
+def stratified_bootstrap_ci(values: np.ndarray, strata: np.ndarray, rng: np.random.Generator,
+                            n_resamples: int = 2000, level: float = 0.95,
+                            stat=np.mean) -> tuple[float, float]:
+    """Percentile interval of `stat` with episodes resampled within each stratum (map).
+
+    A stratum with a single episode cannot be resampled within itself; when every stratum has
+    one episode (one seed per map) the maps themselves are resampled instead."""
+    values = np.asarray(values, float)
+    strata = np.asarray(strata)
+    ok = np.isfinite(values)
+    values, strata = values[ok], strata[ok]
+    if len(values) == 0:
+        return float("nan"), float("nan")
+    groups = [np.flatnonzero(strata == s) for s in np.unique(strata)]
+    if all(len(g) == 1 for g in groups):
+        groups = [np.arange(len(values))]
+    idx = np.concatenate([g[rng.integers(0, len(g), size=(n_resamples, len(g)))] for g in groups],
+                         axis=1)
+    stats = np.apply_along_axis(stat, 1, values[idx]) if stat is not np.mean else \
+        values[idx].mean(axis=1)
+    a = (1.0 - level) / 2.0
+    return float(np.quantile(stats, a)), float(np.quantile(stats, 1.0 - a))
+
+
+def probability_of_improvement(x: pd.DataFrame, y: pd.DataFrame, metric: str,
+                               higher_is_better: bool = True) -> float:
+    """P(X beats Y), averaged over the maps both were run on: within a map, the share of
+    (x, y) episode pairs where x is better, ties counting half."""
+    probs = []
+    for m in sorted(set(x["map"]) & set(y["map"])):
+        a = x.loc[x["map"] == m, metric].to_numpy(float)
+        b = y.loc[y["map"] == m, metric].to_numpy(float)
+        a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+        if len(a) == 0 or len(b) == 0:
+            continue
+        diff = a[:, None] - b[None, :]
+        if not higher_is_better:
+            diff = -diff
+        probs.append(float(np.mean((diff > 0) + 0.5 * (diff == 0))))
+    return float(np.mean(probs)) if probs else float("nan")
+
+
+def _metric_values(group: pd.DataFrame, metric: str) -> np.ndarray:
+    if metric == "success_rate":
+        return group["success"].astype(float).to_numpy()
+    col = group[metric] if metric in group else pd.Series(np.nan, index=group.index)
+    return col.to_numpy(float)
+
+
+def summarise(episodes: pd.DataFrame, seed: int = 0, n_resamples: int = 2000) -> pd.DataFrame:
+    """One row per cell (method x team size x comm x map set) and metric."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for key, g in episodes.groupby(CELL, sort=True):
+        for metric in METRICS:
+            v = _metric_values(g, metric)
+            fin = v[np.isfinite(v)]
+            lo, hi = stratified_bootstrap_ci(v, g["map"].to_numpy(), rng, n_resamples)
+            rows.append({**dict(zip(CELL, key)), "metric": metric, "n": len(g),
+                         "n_failed": int(g["failed"].sum()),
+                         "mean": float(fin.mean()) if len(fin) else float("nan"),
+                         "std": float(fin.std(ddof=1)) if len(fin) > 1 else float("nan"),
+                         "iqm": iqm(fin), "ci_lo": lo, "ci_hi": hi})
+    return pd.DataFrame(rows)
+
+
+def improvement_table(episodes: pd.DataFrame, learner: str = "learned",
+                      metrics=("exploration_ratio", "rmse_pose")) -> pd.DataFrame:
+    """P(learned improves on each baseline) per cell the learner ran in."""
+    rows = []
+    for key, g in episodes.groupby(["team_size", "comm", "map_set"], sort=True):
+        x = g[g["method"] == learner]
+        if x.empty:
+            continue
+        for other in sorted(set(g["method"]) - {learner}):
+            y = g[g["method"] == other]
+            for metric in metrics:
+                rows.append({"team_size": key[0], "comm": key[1], "map_set": key[2],
+                             "baseline": other, "metric": metric,
+                             "p_improvement": probability_of_improvement(
+                                 x, y, metric, HIGHER_IS_BETTER[metric])})
+    return pd.DataFrame(rows)
+
+
+def metrics_json(summary: pd.DataFrame, team_size: int) -> dict:
+    """The flat metrics of the base cell: {"<method>/<metric>": mean, ..._lo, ..._hi}."""
+    base = summary[(summary["team_size"] == team_size) & (summary["comm"] == "perfect") &
+                   (summary["map_set"] == "main")]
+    out = {}
+    for _, r in base.iterrows():
+        k = f"{r['method']}/{r['metric']}"
+        out[k] = _num(r["mean"])
+        out[k + "_lo"] = _num(r["ci_lo"])
+        out[k + "_hi"] = _num(r["ci_hi"])
+    return dict(sorted(out.items()))
+
+
+def _num(v) -> float | None:
+    v = float(v)
+    return round(v, 10) if np.isfinite(v) else None

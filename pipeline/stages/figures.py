@@ -1,0 +1,110 @@
+"""figures: the paper's figures and the comparisons beyond it, each as PDF and PNG.
+
+  fig3_virtual_map      a virtual map of a learned-policy evaluation episode (main map 0)
+  fig4_learning_curve   mean return per training episode against training decisions
+  fig5_revisit          the revisit decision with the largest drop in map uncertainty, and the
+                        map at that robot's next decision
+  rmse_vs_distance, eta_vs_distance, final_metrics, team_size_scaling, comm_robustness
+
+Episodes are replayed deterministically from their evaluation task to draw the maps. Published
+to paper_figs/<config>/.
+"""
+
+import warnings
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import pandas as pd
+
+from pipeline.agents.training import net_params, reward_params
+from pipeline.analysis import plots
+from pipeline.cache import Stage
+from pipeline.config import Config
+from pipeline.evaluation import grid, replay
+from pipeline.mapping.frontiers import TYPE_NAMES
+from pipeline.stages import maps as maps_stage
+
+
+def _save(fig, out: Path, name: str, dpi: int) -> None:
+    fig.savefig(out / f"{name}.pdf")
+    fig.savefig(out / f"{name}.png", dpi=dpi)
+    plt.close(fig)
+
+
+def pick_revisit(decisions: pd.DataFrame) -> tuple[str, int, int] | None:
+    """(episode id, decision, next decision of the same robot) of the revisiting decision whose
+    robot's map uncertainty (mean cell covariance trace) dropped most by its next decision."""
+    d = decisions.sort_values(["episode_id", "decision"]).copy()
+    d["next_decision"] = d.groupby(["episode_id", "robot"])["decision"].shift(-1)
+    d["next_aopt"] = d.groupby(["episode_id", "robot"])["map_aopt"].shift(-1)
+    d = d[(d["frontier_type"] == TYPE_NAMES[1]) & d["next_decision"].notna()]
+    if d.empty:
+        return None
+    best = d.loc[(d["map_aopt"] - d["next_aopt"]).idxmax()]
+    return str(best["episode_id"]), int(best["decision"]), int(best["next_decision"])
+
+
+def run(cfg: Config, inputs: dict, out: Path) -> None:
+    dpi = cfg.figures.dpi
+    tab = Path(inputs["tables"])
+    summary = pd.read_csv(tab / "summary.csv")
+    decisions = pd.read_csv(tab / "decisions.csv")
+    episodes = pd.read_csv(tab / "episodes.csv")
+    log = pd.read_csv(Path(inputs["train"]) / "train_log.csv")
+    weights = (Path(inputs["train"]) / "policy.pt").read_bytes()
+    sets = {"main": maps_stage.load(inputs["maps"])}
+    tasks = {f"{t.method}|{t.map_set}|{t.map_index}|{t.seed_index}|{t.team_size}|{t.comm.name}": t
+             for t in grid(cfg, sets | {k: [] for k in _extra_sets(cfg)}, weights,
+                           reward_params(cfg), net_params(cfg))}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a figure that warns is a bug
+        base = summary[(summary["team_size"] == cfg.sim.team_size) &
+                       (summary["comm"].isin(["perfect", "none"])) &
+                       (summary["map_set"] == "main")]
+        learned = episodes[(episodes["method"] == "learned") & (episodes["map_set"] == "main") &
+                           (episodes["team_size"] == cfg.sim.team_size) &
+                           (episodes["comm"] == "perfect")]
+        # Fig. 3: the map of robot 0 half-way through the learned episode on main map 0
+        eid = learned.sort_values(["map", "seed"])["episode_id"].iloc[0]
+        n_dec = int((decisions["episode_id"] == eid).sum())
+        snap = replay(tasks[eid], {n_dec // 2})[n_dec // 2]
+        _save(plots.virtual_map_figure(snap.vm, snap.landmarks, snap.trajectories, snap.pose,
+                                       snap.goal, title=f"virtual map, step {snap.step}"),
+              out, "fig3_virtual_map", dpi)
+        _save(plots.learning_curve(log, cfg.figures.smooth), out, "fig4_learning_curve", dpi)
+        main_dec = decisions[decisions["episode_id"].isin(learned["episode_id"])]
+        pick = pick_revisit(main_dec)
+        if pick is not None:
+            eid, a, b = pick
+            snaps = replay(tasks[eid], {a, b})
+            _save(plots.revisit_before_after(snaps[a], snaps[b]), out, "fig5_revisit", dpi)
+        base_ids = episodes[(episodes["team_size"] == cfg.sim.team_size) &
+                            (episodes["comm"].isin(["perfect", "none"])) &
+                            (episodes["map_set"] == "main")]["episode_id"]
+        bd = decisions[decisions["episode_id"].isin(base_ids)]
+        _save(plots.metric_vs_distance(bd, "rmse_pose", "pose RMSE (m)",
+                                       cfg.figures.distance_bin), out, "rmse_vs_distance", dpi)
+        _save(plots.metric_vs_distance(bd, "eta", "exploration ratio",
+                                       cfg.figures.distance_bin), out, "eta_vs_distance", dpi)
+        _save(plots.final_metrics(base), out, "final_metrics", dpi)
+        sizes = summary[(summary["comm"] == "perfect") & (summary["map_set"] == "main")]
+        _save(plots.metric_by(sizes, "team_size", "exploration_ratio", "exploration ratio",
+                              "team size"), out, "team_size_scaling", dpi)
+        comms = summary[(summary["team_size"] == cfg.sim.team_size) &
+                        (summary["map_set"] == "main")]
+        _save(plots.metric_by(comms, "comm", "exploration_ratio", "exploration ratio",
+                              "communication"), out, "comm_robustness", dpi)
+
+
+
+def _extra_sets(cfg: Config) -> list[str]:
+    return [m.name for m in cfg.evaluate.map_sets]
+
+
+STAGE = Stage(name="figures", area="results", sections=("figures", "sim", "evaluate",
+                                                        "train.reward", "train.net"),
+              inputs=("maps", "train", "tables"),
+              code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py", "agents", "sim",
+                    "mapping"),
+              run=run, exclude=("evaluate.executor", "evaluate.workers", "evaluate.scheduler"),
+              publish="paper_figs")

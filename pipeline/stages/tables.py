@@ -1,0 +1,57 @@
+"""tables: summary tables and metrics from the evaluation episodes.
+
+Writes summary.csv (one row per cell x metric: n, failures, mean, std, IQM, 95 % interval),
+summary.md and summary.tex (the headline view), improvement.csv (probability that the learned
+policy improves on each baseline), metrics.json (the contract's flat metrics of the base cell),
+and copies of episodes.csv and decisions.csv. Published to results/<config>/.
+"""
+
+import json
+import shutil
+from pathlib import Path
+
+import pandas as pd
+
+from pipeline.analysis.aggregate import CELL, improvement_table, metrics_json, summarise
+from pipeline.cache import Stage
+from pipeline.config import Config
+
+HEADLINE = ["exploration_ratio", "success_rate", "rmse_pose", "rmse_landmark", "distance_total",
+            "decision_ms"]
+
+
+def headline(summary: pd.DataFrame) -> pd.DataFrame:
+    """Cells x headline metrics, each as 'mean [lo, hi]'."""
+    s = summary[summary["metric"].isin(HEADLINE)].copy()
+    s["cell"] = s.apply(lambda r: f"{r['mean']:.3f} [{r['ci_lo']:.3f}, {r['ci_hi']:.3f}]",
+                        axis=1)
+    wide = s.pivot_table(index=CELL + ["n"], columns="metric", values="cell", aggfunc="first")
+    return wide[[m for m in HEADLINE if m in wide.columns]].reset_index()
+
+
+def run(cfg: Config, inputs: dict, out: Path) -> None:
+    ev = Path(inputs["evaluate"])
+    episodes = pd.read_csv(ev / "episodes.csv")
+    summary = summarise(episodes, seed=cfg.tables.seed, n_resamples=cfg.tables.bootstrap)
+    summary.to_csv(out / "summary.csv", index=False)
+    head = headline(summary)
+    (out / "summary.md").write_text(markdown(head))
+    (out / "summary.tex").write_text(head.to_latex(index=False, escape=True))
+    improvement_table(episodes).to_csv(out / "improvement.csv", index=False)
+    metrics = metrics_json(summary, cfg.sim.team_size)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
+    for f in ("episodes.csv", "decisions.csv"):
+        shutil.copyfile(ev / f, out / f)
+
+
+def markdown(df: pd.DataFrame) -> str:
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
+STAGE = Stage(name="tables", area="results", sections=("tables", "sim.team_size"),
+              inputs=("evaluate",), code=("stages/tables.py", "analysis/aggregate.py"), run=run,
+              publish="results")
