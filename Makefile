@@ -29,8 +29,9 @@ smoke: setup
 maps train evaluate tables figures status bench: setup
 	$(PY) -m pipeline $@ --config $(CONFIG) $(ARGS)
 
+# REF=1 compares with results/reference/$(CONFIG).json at BASE instead of rerunning BASE
 diff: setup
-	$(PY) -m pipeline diff --config $(CONFIG) base=$(BASE) $(ARGS)
+	$(PY) -m pipeline diff --config $(CONFIG) --base $(BASE) $(if $(REF),--reference) $(ARGS)
 
 test: setup
 	$(PY) -m pytest -q

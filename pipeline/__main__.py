@@ -18,6 +18,11 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--config", default="paper",
                     help=f"config name in pipeline/conf/ ({', '.join(available_configs())})")
     ap.add_argument("overrides", nargs="*", metavar="key=value")
+    ap.add_argument("--base", default="HEAD", help="diff: the commit to compare with")
+    ap.add_argument("--reference", action="store_true",
+                    help="diff: compare with results/reference/NAME.json at --base")
+    ap.add_argument("--check", action="store_true",
+                    help="diff: exit 1 when a metric moved beyond tolerance")
     return ap
 
 
@@ -39,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
             where = pipe.folder(name, cfg).relative_to(Path.cwd())
             print(f"  {name:<10} {key}  {'cached' if cached else 'to run'}  {where}")
         return 0
+    if args.command == "diff":
+        from pipeline.stages import diff
+        return diff.main(cfg, pipe, args.base, args.reference, args.check, args.overrides)
     if args.command == "bench":
         from pipeline.stages import bench
         return bench.main(cfg)
