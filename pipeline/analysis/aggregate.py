@@ -15,6 +15,8 @@ HIGHER_IS_BETTER = {"exploration_ratio": True, "success_rate": True, "rmse_pose"
                     "rmse_landmark": False, "distance_total": False, "distance_max": False,
                     "decision_ms": False}
 CELL = ["method", "team_size", "comm", "map_set"]
+# The base cell's communication: perfect, or none for the methods that run without it.
+BASE_COMMS = ("perfect", "none")
 
 
 def iqm(x: np.ndarray) -> float:
@@ -109,7 +111,7 @@ def improvement_table(episodes: pd.DataFrame, learner: str = "learned",
 
 def metrics_json(summary: pd.DataFrame, team_size: int) -> dict:
     """The flat metrics of the base cell: {"<method>/<metric>": mean, ..._lo, ..._hi}."""
-    base = summary[(summary["team_size"] == team_size) & (summary["comm"] == "perfect") &
+    base = summary[(summary["team_size"] == team_size) & summary["comm"].isin(BASE_COMMS) &
                    (summary["map_set"] == "main")]
     out = {}
     for _, r in base.iterrows():

@@ -13,7 +13,7 @@ train:
   # 2 cores (README, "Training budget").
   decisions: 60000
   heldout_maps: 20
-  threads: 2
+  threads: 1
   checkpoint_every: 100
 evaluate:
   seeds: 1

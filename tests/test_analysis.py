@@ -1,0 +1,153 @@
+"""Aggregation against hand-computed values, the diff, and every figure from smoke outputs."""
+
+import json
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.analysis.aggregate import (improvement_table, iqm, metrics_json,
+                                         probability_of_improvement, stratified_bootstrap_ci,
+                                         summarise)
+from pipeline.analysis.diffing import Tolerance, compare, format_rows
+
+
+def _episodes():
+    rows = []
+    # two methods on three maps, two seeds each; "a" explores more on every map
+    vals = {"a": [[0.9, 0.8], [0.7, 0.9], [0.6, 0.8]], "b": [[0.5, 0.6], [0.7, 0.4], [0.6, 0.5]]}
+    for method, per_map in vals.items():
+        for m, seeds in enumerate(per_map):
+            for s, v in enumerate(seeds):
+                rows.append({"method": method, "team_size": 3, "comm": "perfect",
+                             "map_set": "main", "map": m, "seed": s, "exploration_ratio": v,
+                             "rmse_pose": 1 - v, "rmse_landmark": 0.1, "distance_total": 100.0,
+                             "distance_max": 40.0, "success": v >= 0.85, "failed": False,
+                             "decision_ms": 1.0})
+    rows.append({"method": "b", "team_size": 3, "comm": "perfect", "map_set": "main", "map": 2,
+                 "seed": 2, "success": False, "failed": True, "why": "error: boom"})
+    return pd.DataFrame(rows)
+
+
+def test_iqm_is_the_25_percent_trimmed_mean():
+    assert iqm(np.array([1.0, 2, 3, 4, 5, 6, 7, 100])) == pytest.approx(np.mean([3, 4, 5, 6]))
+
+
+def test_summary_means_failures_and_interval():
+    s = summarise(_episodes(), n_resamples=500)
+    a = s[(s["method"] == "a") & (s["metric"] == "exploration_ratio")].iloc[0]
+    assert a["mean"] == pytest.approx(np.mean([0.9, 0.8, 0.7, 0.9, 0.6, 0.8]))
+    assert a["std"] == pytest.approx(np.std([0.9, 0.8, 0.7, 0.9, 0.6, 0.8], ddof=1))
+    assert a["ci_lo"] <= a["mean"] <= a["ci_hi"] and a["ci_lo"] < a["ci_hi"]
+    b_succ = s[(s["method"] == "b") & (s["metric"] == "success_rate")].iloc[0]
+    # the crashed episode counts: 7 episodes, none successful; it is not a gap
+    assert b_succ["n"] == 7 and b_succ["n_failed"] == 1 and b_succ["mean"] == 0.0
+    a_succ = s[(s["method"] == "a") & (s["metric"] == "success_rate")].iloc[0]
+    assert a_succ["mean"] == pytest.approx(2 / 6)
+
+
+def test_stratified_bootstrap_resamples_within_maps():
+    rng = np.random.default_rng(0)
+    # each map's episodes are constant: resampling within maps cannot move the mean
+    v = np.array([1.0, 1.0, 5.0, 5.0])
+    lo, hi = stratified_bootstrap_ci(v, np.array([0, 0, 1, 1]), rng, 200)
+    assert lo == hi == 3.0
+    lo, hi = stratified_bootstrap_ci(v, np.array([0, 1, 2, 3]), rng, 200)  # one per map
+    assert lo < 3.0 < hi
+
+
+def test_probability_of_improvement_by_hand():
+    e = _episodes()
+    x, y = e[e["method"] == "a"], e[e["method"] == "b"]
+    # map 0: a {0.9, 0.8} vs b {0.5, 0.6}: 4/4; map 1: {0.7, 0.9} vs {0.7, 0.4}: (0.5+1+1+1)/4;
+    # map 2: {0.6, 0.8} vs {0.6, 0.5} (the failed b has no value): (0.5+1+1+1)/4
+    expect = np.mean([1.0, 3.5 / 4, 3.5 / 4])
+    assert probability_of_improvement(x, y, "exploration_ratio") == pytest.approx(expect)
+    assert probability_of_improvement(x, y, "rmse_pose", higher_is_better=False) == \
+        pytest.approx(expect)
+    t = improvement_table(e.assign(method=e["method"].replace({"a": "learned"})))
+    assert set(t["baseline"]) == {"b"}
+
+
+def test_metrics_json_is_flat_and_sorted():
+    m = metrics_json(summarise(_episodes(), n_resamples=200), team_size=3)
+    assert list(m) == sorted(m)
+    assert "a/exploration_ratio" in m and "a/exploration_ratio_lo" in m and \
+        "b/success_rate_hi" in m
+    assert all(isinstance(v, float) or v is None for v in m.values())
+
+
+TOL = Tolerance(rtol=1e-6, atol=1e-9, learned_rtol=0.05, learned_atol=0.02,
+                ignore=("decision_ms",))
+
+
+def test_diff_flags_a_known_change_only():
+    old = {"nearest/rmse_pose": 0.5, "learned/rmse_pose": 0.5, "em/decision_ms": 3.0,
+           "nearest/exploration_ratio": 0.7}
+    same = compare(old, dict(old), TOL)
+    assert not any(r["flagged"] for r in same)
+    assert "no metric beyond tolerance" in format_rows(same)
+    new = dict(old, **{"nearest/rmse_pose": 0.6, "learned/rmse_pose": 0.51,
+                       "em/decision_ms": 9.0})
+    rows = {r["key"]: r for r in compare(old, new, TOL)}
+    assert rows["nearest/rmse_pose"]["flagged"]
+    assert rows["nearest/rmse_pose"]["delta"] == pytest.approx(0.1)
+    assert rows["nearest/rmse_pose"]["rel"] == pytest.approx(0.2)
+    assert not rows["learned/rmse_pose"]["flagged"]      # within the learned band
+    assert not rows["em/decision_ms"]["flagged"]          # timings are never flagged
+    text = format_rows(list(rows.values()))
+    assert "CHANGED" in text and "1 metric(s) beyond tolerance" in text
+    added = compare(old, dict(old, **{"em/rmse_pose": 0.3}), TOL)
+    assert [r["key"] for r in added if r["flagged"]] == ["em/rmse_pose"]
+
+
+@pytest.fixture(scope="module")
+def smoke_outputs(tmp_path_factory):
+    """The smoke pipeline end to end (the end-to-end test), in a fresh root."""
+    from pipeline.cache import Pipeline
+    from pipeline.config import load_config
+    from pipeline.stages import STAGES
+    root = tmp_path_factory.mktemp("smoke")
+    cfg = load_config("smoke")
+    pipe = Pipeline(STAGES, root=root)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        pipe.ensure("figures", cfg, log=lambda s: None)
+    return root, cfg
+
+
+def test_smoke_pipeline_end_to_end(smoke_outputs):
+    root, cfg = smoke_outputs
+    res = root / "results" / "smoke"
+    for f in ("summary.csv", "summary.md", "summary.tex", "episodes.csv", "decisions.csv",
+              "metrics.json", "improvement.csv"):
+        assert (res / f).is_file(), f
+    eps = pd.read_csv(res / "episodes.csv")
+    for col in ("method", "map", "seed", "team_size", "comm", "exploration_ratio", "rmse_pose",
+                "rmse_landmark", "distance_total", "distance_max", "steps", "decisions",
+                "success", "why"):
+        assert col in eps.columns
+    assert not eps["failed"].any()
+    dec = pd.read_csv(res / "decisions.csv")
+    for col in ("episode_id", "robot", "step", "eta", "rmse_pose", "rmse_landmark", "distance",
+                "frontier_type", "ex", "ey", "etheta", "cxx", "cxy", "cyy", "ctt"):
+        assert col in dec.columns
+    m = json.loads((res / "metrics.json").read_text())
+    for method in cfg.evaluate.methods:
+        for metric in ("exploration_ratio", "rmse_pose", "rmse_landmark", "distance_total",
+                       "success_rate", "decision_ms"):
+            assert f"{method}/{metric}" in m and f"{method}/{metric}_lo" in m
+
+
+FIGURES = ("fig3_virtual_map", "fig4_learning_curve", "fig5_revisit", "rmse_vs_distance",
+           "eta_vs_distance", "final_metrics", "team_size_scaling", "comm_robustness")
+
+
+@pytest.mark.parametrize("name", FIGURES)
+def test_every_figure_builds_as_pdf_and_png(smoke_outputs, name):
+    root, _ = smoke_outputs
+    figs = root / "paper_figs" / "smoke"
+    for ext in ("pdf", "png"):
+        p = figs / f"{name}.{ext}"
+        assert p.is_file() and p.stat().st_size > 1000, p
