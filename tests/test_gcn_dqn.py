@@ -165,3 +165,38 @@ def test_smoke_training_is_deterministic_and_resumes_exactly(tmp_path):
     c = train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=1)),
               tmp_path / "d", progress=False)
     assert not all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(c)))
+
+
+def test_training_killed_mid_run_resumes_to_the_same_weights(tmp_path):
+    """`python -m pipeline train --config smoke` killed (SIGKILL) after its first checkpoint,
+    then started again, ends with the weights of an uninterrupted run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    args = [sys.executable, "-m", "pipeline", "train", "--config", "smoke",
+            "train.decisions=400", "train.checkpoint_every=2"]
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    whole.mkdir()
+    killed.mkdir()
+    subprocess.run(args, cwd=whole, env=env, check=True, capture_output=True)
+    proc = subprocess.Popen(args, cwd=killed, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(killed.glob("results/train/.work-*/checkpoint.pt")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert list(killed.glob("results/train/.work-*/checkpoint.pt")), "no checkpoint was written"
+    assert not list(killed.glob("results/train/*/policy.pt")), "the run finished before the kill"
+    done = subprocess.run(args, cwd=killed, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "resuming" in done.stdout
+    a = torch.load(next(whole.glob("results/train/*/policy.pt")), weights_only=True)
+    b = torch.load(next(killed.glob("results/train/*/policy.pt")), weights_only=True)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert not list(killed.glob("results/train/.work-*")), "the work folder is cleaned up"

@@ -144,3 +144,43 @@ def test_incremental_equals_recomputation_after_a_loop_closure(rtol):
         late = np.unique(np.concatenate([vm.log_cells[vm.observers.index(o)]
                                          for o in range(12, 20)]))
         np.testing.assert_allclose(vm.info[late], ref.info[late], rtol=1e-12)
+
+
+def test_episode_map_equals_recomputation_after_a_real_loop_closure(paper_world, paper_cfg):
+    """A 3-robot episode on a paper map with refresh_rtol = 0: after a decision that follows a
+    material SLAM update (loop closure or rendezvous), the incrementally kept virtual map equals
+    the covariance layer recomputed from scratch with the current SLAM covariances."""
+    import dataclasses
+
+    from pipeline.mapping.slam import decode_pose_keys
+    from pipeline.sim.episode import TeamEnv
+    from tests.conftest import sim_with
+    sim = sim_with(paper_cfg.sim, max_steps=120, sigma_max=1e9)
+    sim = dataclasses.replace(sim, mapping=dataclasses.replace(sim.mapping, refresh_rtol=0.0))
+    env = TeamEnv(paper_world, sim)
+    ready, _ = env.reset(seed=4)
+    rng = np.random.default_rng(4)
+    checked = 0
+    while True:
+        goals = {}
+        for r in ready:
+            obs = env.observe(r)  # refreshes robot r's map
+            if env.material_step > 0 and env.material_step >= env.t - 10:
+                vm = env.maps[r]
+                poses, _ = env.slam.estimate()
+                flat = np.concatenate(poses)
+                start = np.cumsum([0] + [len(p) for p in poses])
+                rob, idx = decode_pose_keys(vm.observers)
+                P = flat[start[rob] + idx]
+                C = np.array([env.slam.covariance(k) for k in vm.observers])
+                ref = VirtualMap(vm.p)
+                ref.observers, ref.log_cells = list(vm.observers), list(vm.log_cells)
+                ref.recompute(P, C)
+                assert vm.refresh(P, C) == 0  # observe() left nothing to refresh
+                np.testing.assert_allclose(vm.info, ref.info, rtol=1e-9, atol=1e-12)
+                checked += 1
+            goals[r] = obs.frontiers.xy[int(rng.integers(len(obs.frontiers)))]
+        ready, term, trunc, _ = env.step(goals)
+        if term or trunc:
+            break
+    assert checked >= 1, "no material update happened in the episode"

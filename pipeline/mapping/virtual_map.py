@@ -16,8 +16,9 @@ Incremental by design: each team step touches only the cells within sensor range
 (occupancy for every pose, covariance for keyframes), vectorised over those cells. Loop closures and
 rendezvous shrink the covariances of past poses; `refresh` takes the current estimates and
 covariances of the keyframes that fed the map and re-folds every cell observed by a keyframe whose
-covariance trace moved by more than `refresh_rtol` (relative) since it was used: that is what
-"changed materially" means here. The re-fold of a cell replays all its observations in their
+covariance trace moved by more than `refresh_rtol` (relative), or whose estimate moved by more
+than `refresh_rtol` position standard deviations, since it was used: that is what "changed
+materially" means here. The re-fold of a cell replays all its observations in their
 original order with current values, exactly what `recompute` does for every cell.
 """
 
@@ -163,6 +164,7 @@ class VirtualMap:
         self.observers: list[int] = []
         self.log_cells: list[np.ndarray] = []
         self._used_trace: list[float] = []
+        self._used_xy: list[np.ndarray] = []
 
     # -- geometry --------------------------------------------------------------------------------
     def cells_in_range(self, xy: np.ndarray) -> np.ndarray:
@@ -198,6 +200,7 @@ class VirtualMap:
         self.observers.append(observer)
         self.log_cells.append(idx)
         self._used_trace.append(float(np.trace(cov_body)))
+        self._used_xy.append(np.asarray(pose[:2], float).copy())
 
     def _obs_info(self, idx: np.ndarray, pose: np.ndarray, cov_body: np.ndarray) -> np.ndarray:
         cov = cell_covariance(pose, body_to_world(cov_body, pose[2]), self.centres[idx],
@@ -209,16 +212,21 @@ class VirtualMap:
                                                                                  cov_body))
 
     def refresh(self, poses: np.ndarray, covs: np.ndarray) -> int:
-        """Re-fold the cells of every observer whose covariance trace changed materially.
+        """Re-fold the cells of every observer that changed materially: its covariance trace
+        moved by more than refresh_rtol (relative), or its estimate moved by more than
+        refresh_rtol times its position standard deviation.
 
         `poses` (K, 3) and `covs` (K, 3, 3) are the current estimates and body-frame covariances
         of `self.observers`, in that order. Returns the number of cells re-folded.
         """
         if not self.observers:
             return 0
+        rtol = self.p.refresh_rtol
         used = np.asarray(self._used_trace)
         tr = np.einsum("kii->k", covs)
-        changed = np.flatnonzero(np.abs(tr - used) > self.p.refresh_rtol * used)
+        moved = np.linalg.norm(poses[:, :2] - np.asarray(self._used_xy), axis=1)
+        sd = np.sqrt(covs[:, 0, 0] + covs[:, 1, 1])
+        changed = np.flatnonzero((np.abs(tr - used) > rtol * used) | (moved > rtol * sd))
         if len(changed) == 0:
             return 0
         dirty = np.zeros(len(self.info), bool)
@@ -236,6 +244,7 @@ class VirtualMap:
         k-th observation of every cell in round k), so the order per cell is the log's."""
         self.info[dirty] = self.prior_info
         self._used_trace = np.einsum("kii->k", covs).tolist()
+        self._used_xy = list(np.asarray(poses[:, :2], float).copy())
         if not self.log_cells:
             return
         sizes = np.array([len(c) for c in self.log_cells])

@@ -286,9 +286,10 @@ class TeamEnv:
     def covariances(self, keys: list[int]) -> np.ndarray:
         """Marginal covariances (k, d, d) of `keys` (all poses or all landmarks), cached between
         material updates: odometry steps and new landmarks leave the marginals of existing
-        variables unchanged, and smaller information gains are below the refresh threshold."""
-        if self.material_step > self._cov_cache_step:
-            self._cov_cache = {}
+        variables unchanged, and smaller information gains are below the refresh threshold
+        (with refresh_rtol = 0 nothing is cached)."""
+        if self.material_step > self._cov_cache_step or self.vm_params.refresh_rtol == 0:
+            self._cov_cache = {}  # refresh_rtol = 0: every change is material, nothing cached
         self._cov_cache_step = self.t
         cache, slam = self._cov_cache, self.slam
         out = []

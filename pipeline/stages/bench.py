@@ -10,6 +10,10 @@ Rows (name, value, unit, target, note):
   - virtual-map update per team step, and the exploration graph (with its covariances, virtual-map
     refresh and frontiers) per decision, on a nearest-frontier episode of paper map 0, decisions
     between steps 100 and 200 (the mid-episode state).
+  - decision cost of every method (graph + choice, covariances recomputed each time) on a
+    mid-episode state; the EM planner's closed-form prediction against rebuilding iSAM2 and
+    Marginals per candidate; DQN updates per second; data-collection decisions per second;
+    episodes per second of a small evaluation grid and each method's decision time in it.
 
 Everything runs on one thread: torch is set to one thread and the gtsam wheel has no TBB.
 """
@@ -157,6 +161,138 @@ def rows(cfg: Config) -> list[tuple[str, float, str, str, str]]:
     return out
 
 
+def rebuild_prediction(env, obs) -> np.ndarray:
+    """The predecessor's way to predict each candidate's arrival covariance: a fresh iSAM2 over
+    all factors plus virtual odometry and landmark factors along the path, then Marginals."""
+    import gtsam
+
+    from pipeline.mapping.slam import landmark_key, pose_key
+    slam, r = env.slam, obs.robot
+    base_graph = slam.isam.getFactorsUnsafe()
+    base_values = slam.isam.calculateEstimate()
+    out = []
+    for f in obs.frontiers.xy:
+        graph = gtsam.NonlinearFactorGraph(base_graph)
+        values = gtsam.Values(base_values)
+        d = f - obs.pose[:2]
+        n = max(1, int(np.ceil(np.linalg.norm(d))))
+        th = float(np.arctan2(d[1], d[0]))
+        prev = pose_key(r, slam.n_poses[r] - 1)
+        x = values.atPose2(prev)
+        for k in range(n):
+            key = pose_key(r, slam.n_poses[r] + k)
+            nxt = gtsam.Pose2(x.x() + np.cos(th), x.y() + np.sin(th), th)
+            graph.add(gtsam.BetweenFactorPose2(prev, key, x.between(nxt), slam.noise.odometry))
+            values.insert(key, nxt)
+            prev, x = key, nxt
+        for j in slam.landmarks:
+            lk = landmark_key(j)
+            p = values.atPoint2(lk)
+            if np.hypot(p[0] - x.x(), p[1] - x.y()) <= env.cfg.sonar.max_range:
+                graph.add(gtsam.BearingRangeFactor2D(prev, lk, x.bearing(p), x.range(p),
+                                                     slam.noise.bearing_range))
+        isam = gtsam.ISAM2()
+        isam.update(graph, values)
+        out.append(gtsam.Marginals(isam.getFactorsUnsafe(), isam.calculateEstimate())
+                   .marginalCovariance(prev))
+    return np.array(out)
+
+
+def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
+    """Decision cost of every method on one mid-episode state, learner throughput, and the
+    EM planner against rebuilding iSAM2 and Marginals per candidate."""
+    import torch
+
+    from pipeline.agents.baselines import CostUtility, NearestFrontier, RandomFrontier
+    from pipeline.agents.em import EMPlanner
+    from pipeline.agents.gcn_dqn import DQN, ReplayBuffer, Transition
+    from pipeline.agents.training import GreedyPolicy, Trainer, dqn_params, net_params
+
+    env = _bench_env(cfg, record=False)
+    ready, _ = env.reset(seed=BENCH_SEED)
+    nf = NearestFrontier()
+    states = []
+    while env.t < 150:  # a mid-episode state: nearest-frontier goals until step 150
+        goals = {}
+        for r in ready:
+            obs = env.observe(r)
+            states.append(obs.graph)
+            goals[r] = obs.frontiers.xy[nf.choose(obs, env)]
+        ready, term, trunc, _ = env.step(goals)
+        if term or trunc:
+            break
+    out = []
+    dqn = DQN(net_params(cfg), dqn_params(cfg), seed=0)
+    learned = GreedyPolicy(dqn.q)
+    methods = [("learned", learned), ("nearest", nf), ("random", RandomFrontier(0)),
+               ("cost_utility", CostUtility()), ("em", EMPlanner())]
+    for name, pol in methods:
+        times = []
+        for _ in range(max(5, 5 * repeats)):
+            env._cov_cache_step = -1  # a fresh decision each time: no covariance reuse
+            env.material_step = env.t
+            t0 = time.perf_counter()
+            obs = env.observe(0)
+            pol.choose(obs, env)
+            times.append(time.perf_counter() - t0)
+        ms = 1e3 * np.array(times)
+        target = "<= 5" if name == "learned" else ""
+        out.append((f"decision {name} (graph + choice), median", float(np.median(ms)), "ms",
+                    target, f"p95 {np.percentile(ms, 95):.2f} ms"))
+    obs = env.observe(0)
+    em = EMPlanner()
+    t_em = _median_time(lambda: em.choose(obs, env), max(3, repeats))
+    t_rebuild = _median_time(lambda: rebuild_prediction(env, obs), 1)
+    out.append((f"EM prediction, {len(obs.frontiers)} candidates", 1e3 * t_em, "ms", "", ""))
+    out.append(("rebuild iSAM2 + Marginals per candidate", 1e3 * t_rebuild, "ms", "", ""))
+    out.append(("rebuild / EM time", t_rebuild / t_em, "x", ">= 10", ""))
+
+    # learner: updates per second on a buffer of real transitions
+    buf = ReplayBuffer(len(states))
+    for a, b in zip(states[:-1], states[1:]):
+        buf.add(Transition(a, 0, 1.0, b, False, 0.95))
+    rng = np.random.default_rng(0)
+    batch = dqn_params(cfg).batch_size
+    t_upd = _median_time(lambda: [dqn.update(buf.sample(batch, rng)) for _ in range(20)],
+                         repeats) / 20
+    out.append((f"DQN update (batch {batch})", 1.0 / t_upd, "updates/s", "", ""))
+    tr = Trainer(dataclasses.replace(cfg, train=dataclasses.replace(
+        cfg.train, dqn=dataclasses.replace(cfg.train.dqn, learning_starts=10 ** 9))))
+    t0 = time.perf_counter()
+    for _ in range(3):
+        tr.run_episode()
+    out.append(("data collection (3 training episodes)", tr.decisions / (time.perf_counter() - t0),
+                "decisions/s", "", "epsilon-greedy, no updates"))
+    torch.set_num_threads(1)
+    return out
+
+
+def grid_rows(cfg: Config) -> list[tuple]:
+    """Episodes per second of a small evaluation grid (3 paper maps, every method), one worker."""
+    from pipeline.agents.training import net_params, reward_params
+    from pipeline.evaluation import grid, run_task
+    from pipeline.parallel import LocalExecutor
+    sets = {"main": [generate_map(cfg.maps, k) for k in range(3)]}
+    small = dataclasses.replace(cfg, evaluate=dataclasses.replace(cfg.evaluate, sweeps=[]))
+    import io
+
+    import torch
+
+    from pipeline.agents.gcn_dqn import QNetwork
+    buf = io.BytesIO()
+    torch.save(QNetwork(net_params(cfg)).state_dict(), buf)
+    tasks = grid(small, sets, buf.getvalue(), reward_params(cfg), net_params(cfg))
+    t0 = time.perf_counter()
+    res = LocalExecutor(1).map(run_task, tasks)
+    dt = time.perf_counter() - t0
+    out = [("evaluation grid, one worker", len(tasks) / dt, "episodes/s", "",
+            f"{len(tasks)} episodes")]
+    for m in small.evaluate.methods:
+        ms = [row["decision_ms"] for row, _ in res if row["method"] == m]
+        out.append((f"grid decision time {m}, mean", float(np.mean(ms)), "ms", "", ""))
+    return out
+
+
 def format_rows(rows_: list[tuple]) -> str:
     lines = [f"{'benchmark':<44} {'value':>12} {'unit':<14} {'target':<8} note",
              "-" * 92]
@@ -169,5 +305,5 @@ def main(cfg: Config) -> int:
     import torch
 
     torch.set_num_threads(1)
-    print(format_rows(rows(cfg)))
+    print(format_rows(rows(cfg) + policy_rows(cfg, cfg.bench.repeats) + grid_rows(cfg)))
     return 0
