@@ -36,6 +36,7 @@ diff: setup
 test: setup
 	$(PY) -m pytest -q
 
+# everything generated; the committed results/reference/ stays
 clean:
-	rm -rf data results/*/ paper_figs/*/ .pytest_cache
-	@git checkout -- results/reference 2>/dev/null || true
+	rm -rf data paper_figs/*/ .pytest_cache .cache
+	find results -mindepth 1 -maxdepth 1 ! -name reference -exec rm -rf {} +

@@ -295,7 +295,6 @@ class TrainConfig:
 # --------------------------------------------------------------------------------------------------
 # evaluate: methods x maps x seeds x team sizes x communication x map sets
 # --------------------------------------------------------------------------------------------------
-METHODS = ("learned", "learned_nocomm", "nearest", "random", "cost_utility", "em")
 
 
 @dataclass
@@ -321,7 +320,7 @@ class Sweep:
     # set, "perfect" perfect communication). The base cell (all methods, sim.team_size, perfect,
     # main) always runs.
     name: str = "sweep"
-    methods: list[str] = spec(["learned", "nearest"], choices=METHODS)
+    methods: list[str] = spec(["learned", "nearest"])
     team_sizes: list[int] = spec([3], ge=1, le=8)
     comms: list[str] = spec(["perfect"])
     map_sets: list[str] = spec(["main"])
@@ -329,7 +328,9 @@ class Sweep:
 
 @dataclass
 class EvaluateConfig:
-    methods: list[str] = spec(list(METHODS), choices=METHODS)
+    # Names from pipeline/methods.py (checked when the config loads).
+    methods: list[str] = spec(["learned", "learned_nocomm", "nearest", "random", "cost_utility",
+                               "em"])
     # Evaluation seeds per map (noise streams); episode seeds are shared by all methods, team
     # sizes and communication settings of a (map set, map, seed): comparisons are paired.
     seeds: int = spec(1, ge=1)
@@ -509,6 +510,13 @@ def _check_consistency(cfg: Config) -> None:
         raise ConfigError(f"sim.mapping.cell = {cfg.sim.mapping.cell}: must divide maps.size "
                           f"= {m.size}")
     ev = cfg.evaluate
+    from pipeline.methods import POLICIES
+    for key, names in [("evaluate.methods", ev.methods)] + [
+            (f"evaluate.sweeps[{i}].methods", sw.methods) for i, sw in enumerate(ev.sweeps)]:
+        for name in names:
+            if name not in POLICIES:
+                raise ConfigError(f"{key}: '{name}' is not a method; allowed: "
+                                  f"{', '.join(POLICIES)} (add new ones in pipeline/methods.py)")
     comm_names = ["perfect"] + [c.name for c in ev.comm_settings]
     set_names = ["main"] + [m.name for m in ev.map_sets]
     for label, names in (("comm_settings", comm_names), ("map_sets", set_names)):

@@ -19,10 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pipeline.agents.baselines import CostUtility, NearestFrontier, RandomFrontier
-from pipeline.agents.em import EMPlanner
+from pipeline import methods
 from pipeline.agents.gcn_dqn import NetParams, QNetwork
-from pipeline.agents.training import GreedyPolicy
 from pipeline.config import CommSetting, Config, SimConfig
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
@@ -83,9 +81,10 @@ def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: bytes | None,
                 tasks.append(EvalTask(
                     method=method, map_set=ms, map_index=world.index, seed_index=s,
                     episode_seed=episode_seed(cfg.evaluate.base_seed, ms, world.index, s),
-                    team_size=n, comm=NO_COMM if method == "learned_nocomm" else comms[comm],
+                    team_size=n,
+                    comm=NO_COMM if method in methods.NO_COMMUNICATION else comms[comm],
                     world=world, sim=cfg.sim, reward=rp, net=net,
-                    weights=weights if method.startswith("learned") else None))
+                    weights=weights if methods.is_learned(method) else None))
     return tasks
 
 
@@ -97,14 +96,11 @@ def load_q(net: NetParams, weights: bytes) -> QNetwork:
 
 
 def make_policy(task: EvalTask):
-    if task.method in ("learned", "learned_nocomm"):
+    if methods.is_learned(task.method):
         if task.weights is None:
             raise ValueError(f"method {task.method} needs trained weights")
-        return GreedyPolicy(load_q(task.net, task.weights))
-    return {
-        "nearest": NearestFrontier, "random": lambda: RandomFrontier(seed=task.episode_seed),
-        "cost_utility": CostUtility, "em": EMPlanner,
-    }[task.method]()
+        return methods.build(task.method, q=load_q(task.net, task.weights))
+    return methods.build(task.method, seed=task.episode_seed)
 
 
 def _sim_for(task: EvalTask) -> SimConfig:

@@ -56,6 +56,6 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 STAGE = Stage(name="evaluate", area="results",
               sections=("evaluate", "sim", "train.reward", "train.net"),
               inputs=("maps", "train"),
-              code=("stages/evaluate.py", "evaluation.py", "parallel.py", "agents", "sim",
-                    "mapping"),
+              code=("stages/evaluate.py", "evaluation.py", "methods.py", "parallel.py", "agents",
+                    "sim", "mapping"),
               run=run, variants=map_set_configs, exclude=EXECUTION_KEYS)

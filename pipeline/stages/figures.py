@@ -104,7 +104,7 @@ def _extra_sets(cfg: Config) -> list[str]:
 STAGE = Stage(name="figures", area="results", sections=("figures", "sim", "evaluate",
                                                         "train.reward", "train.net"),
               inputs=("maps", "train", "tables"),
-              code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py", "agents", "sim",
-                    "mapping"),
+              code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py",
+                    "methods.py", "agents", "sim", "mapping"),
               run=run, exclude=("evaluate.executor", "evaluate.workers", "evaluate.scheduler"),
               publish="paper_figs")
