@@ -40,9 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     pipe = Pipeline(STAGES, root=Path.cwd())
     if args.command == "status":
         print(f"config {cfg.name}")
-        for name, key, cached in pipe.status(cfg):
-            where = pipe.folder(name, cfg).relative_to(Path.cwd())
-            print(f"  {name:<10} {key}  {'cached' if cached else 'to run'}  {where}")
+        for name, key, cached, folder in pipe.status(cfg):
+            where = folder.relative_to(pipe.root)
+            print(f"  {name:<12} {key}  {'cached' if cached else 'to run'}  {where}")
         return 0
     if args.command == "diff":
         from pipeline.stages import diff

@@ -234,8 +234,15 @@ class Pipeline:
         except ValueError:
             return str(p)
 
-    def status(self, cfg: Config) -> list[tuple[str, str, bool]]:
-        return [(n, self.key(n, cfg), self.is_cached(n, cfg)) for n in self.stages]
+    def status(self, cfg: Config) -> list[tuple[str, str, bool, Path]]:
+        """(label, key, cached, folder) of every stage, and of the variants stages read."""
+        out = []
+        for n in self.stages:
+            for label, (stage, vcfg) in self._variants(n, cfg).items():
+                out.append((label, self.key(stage, vcfg), self.is_cached(stage, vcfg),
+                            self.folder(stage, vcfg)))
+            out.append((n, self.key(n, cfg), self.is_cached(n, cfg), self.folder(n, cfg)))
+        return out
 
 
 def _remove_stale_tmp(parent: Path) -> None:

@@ -18,7 +18,9 @@ def _lock() -> dict[str, str]:
 
 
 def test_direct_pins_are_exact_and_in_the_lock():
-    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    deps = project["dependencies"] + [d for extra in project["optional-dependencies"].values()
+                                      for d in extra]
     lock = _lock()
     for dep in deps:
         name, version = dep.split("==")
