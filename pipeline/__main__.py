@@ -4,6 +4,7 @@ Exit codes: 0 done, 1 a stage failed, 2 bad command line or config (one line on 
 """
 
 import argparse
+import shutil
 import sys
 from pathlib import Path
 
@@ -60,6 +61,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for t in targets:
         pipe.ensure(t, cfg)
+    if cfg.figures.docs and "figures" in {n for t in targets for n in pipe.upstream(t)}:
+        docs = pipe.root / "docs" / "figures"
+        docs.mkdir(parents=True, exist_ok=True)
+        for png in sorted((pipe.root / "paper_figs" / cfg.name).glob("*.png")):
+            shutil.copyfile(png, docs / png.name)
+        print(f"figures: PNGs copied to {docs.relative_to(pipe.root)}")
     return 0
 
 

@@ -237,7 +237,9 @@ class RewardConfig:
 @dataclass
 class NetConfig:
     # GCN width and depth (ours: 32 x 3, measured fast enough for the 60-minute budget; the
-    # single-robot predecessor used 1000 x 2 on a GPU).
+    # single-robot predecessor used 1000 x 2 on a GPU). The head reads each vertex's embedding
+    # beside its graph's current-pose embedding (a frontier's value can depend on the robot's
+    # own state however far the frontier hangs), through one hidden layer.
     hidden: int = spec(32, ge=1)
     layers: int = spec(3, ge=1)
     # Feature normalisation: distance / dist_scale (m); log(1 + trace / trace_scale) (m^2).
@@ -249,7 +251,7 @@ class NetConfig:
 
 @dataclass
 class DQNConfig:
-    lr: float = spec(3e-4, gt=0.0)
+    lr: float = spec(5e-4, gt=0.0)
     # Discount per decision. A decision spans ~10 steps; 0.95 looks ~20 decisions ahead, about
     # a robot's share of an episode.
     gamma: float = spec(0.95, ge=0.0, le=1.0)
@@ -279,8 +281,11 @@ class TrainConfig:
     # Training map k is drawn from SeedSequence([map_base_seed, k]) with the maps section's
     # geometry: disjoint from the evaluation maps (a different base seed, checked).
     map_base_seed: int = spec(777_000, ge=0)
-    # Held-out training-distribution maps for the learning evidence (greedy vs random).
+    # Held-out training-distribution maps for the learning evidence (greedy vs random), and
+    # episodes (seeds) per map: returns swing by -100/+300 on single events, so three paired
+    # episodes per map narrow the interval of the mean difference by about sqrt(3).
     heldout_maps: int = spec(20, ge=1)
+    heldout_seeds: int = spec(3, ge=1)
     heldout_base_seed: int = spec(778_000, ge=0)
     # Torch threads for the learner; results do not depend on it beyond floating-point noise.
     threads: int = spec(1, ge=1)
@@ -366,6 +371,8 @@ class FiguresConfig:
     # Distance bins of the metric-vs-distance figures, m.
     distance_bin: float = spec(20.0, gt=0.0)
     dpi: int = spec(200, ge=50)
+    # Also copy the PNGs to docs/figures/ (the committed copies the README shows; paper only).
+    docs: bool = False
 
 
 @dataclass

@@ -19,17 +19,25 @@ from torch_geometric.nn import GCNConv
 from torch_geometric.nn.conv.gcn_conv import gcn_norm
 from torch_geometric.utils import scatter
 
-N_INPUT = 5  # dist, log trace, one-hot type (current, frontier, other)
+N_INPUT = 8  # dist, log trace, one-hot type (current, frontier, other), one-hot frontier kind
 
 
 # --------------------------------------------------------------------------------------------------
 # pure functions
 # --------------------------------------------------------------------------------------------------
-def normalise_features(x: torch.Tensor, dist_scale: float, trace_scale: float) -> torch.Tensor:
-    """(v_dist, v_trace, v_type) -> (dist / dist_scale, log(1 + trace / trace_scale), one-hot)."""
+def normalise_features(x: torch.Tensor, dist_scale: float, trace_scale: float,
+                       frontier_mask: torch.Tensor | None = None,
+                       frontier_kind: torch.Tensor | None = None) -> torch.Tensor:
+    """(v_dist, v_trace, v_type) -> (dist / dist_scale, log(1 + trace / trace_scale), one-hot
+    type), then a one-hot of the frontier kind (exploration, revisit, rendezvous; zeros for
+    non-frontier vertices)."""
     t = x[:, 2].long()
     onehot = F.one_hot(t - 1, 3).to(x.dtype)
-    return torch.cat([x[:, :1] / dist_scale, torch.log1p(x[:, 1:2] / trace_scale), onehot], 1)
+    kind = torch.zeros(len(x), 3, dtype=x.dtype)
+    if frontier_mask is not None and frontier_kind is not None and len(frontier_kind):
+        kind[frontier_mask] = F.one_hot(frontier_kind, 3).to(x.dtype)
+    return torch.cat([x[:, :1] / dist_scale, torch.log1p(x[:, 1:2] / trace_scale), onehot,
+                      kind], 1)
 
 
 def edge_weights(distance: torch.Tensor, scale: float) -> torch.Tensor:
@@ -104,15 +112,24 @@ class QNetwork(nn.Module):
         # layer, so it is computed once per forward and the layers skip their own
         self.convs = nn.ModuleList(GCNConv(a, b, normalize=False)
                                    for a, b in zip(dims[:-1], dims[1:]))
-        self.head = nn.Linear(p.hidden, 1)
+        # every vertex's final embedding is read next to its graph's current-pose embedding, so
+        # a frontier's value can depend on the robot's own state however far it hangs
+        self.head = nn.Sequential(nn.Linear(2 * p.hidden, p.hidden), nn.ReLU(),
+                                  nn.Linear(p.hidden, 1))
 
     def forward(self, data: Data | Batch) -> torch.Tensor:
-        h = normalise_features(data.x, self.p.dist_scale, self.p.trace_scale)
+        h = normalise_features(data.x, self.p.dist_scale, self.p.trace_scale,
+                               data.frontier_mask, getattr(data, "frontier_kind", None))
         w = edge_weights(data.edge_weight, self.p.edge_scale)
         ei, w = gcn_norm(data.edge_index, w, data.num_nodes, improved=True, add_self_loops=True)
         for conv in self.convs:
             h = F.relu(conv(h, ei, w))
-        return self.head(h).squeeze(-1)
+        batch = getattr(data, "batch", None)
+        if batch is None:
+            batch = torch.zeros(len(h), dtype=torch.long)
+        ptr = getattr(data, "ptr", None)
+        first = ptr[:-1] if ptr is not None else torch.zeros(1, dtype=torch.long)
+        return self.head(torch.cat([h, h[first][batch]], 1)).squeeze(-1)
 
 
 # --------------------------------------------------------------------------------------------------

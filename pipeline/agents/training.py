@@ -135,11 +135,14 @@ class Trainer:
         self.episode, self.decisions, self.log = d["episode"], d["decisions"], list(d["log"])
 
 
-def heldout_returns(cfg: Config, policy, n_maps: int) -> np.ndarray:
-    """Mean return per episode of `policy` on the held-out training-distribution maps."""
+def heldout_returns(cfg: Config, policy, n_maps: int, n_seeds: int = 1) -> np.ndarray:
+    """Mean return per episode of `policy` on the held-out training-distribution maps:
+    (n_maps, n_seeds), the same episode seeds for every policy (paired)."""
     rp = reward_params(cfg)
-    out = []
+    out = np.zeros((n_maps, n_seeds))
     for k in range(n_maps):
-        env = TeamEnv(training_world(cfg, k, cfg.train.heldout_base_seed), cfg.sim)
-        out.append(float(run_episode(env, policy, seed=10_000 + k, rp=rp).returns.mean()))
-    return np.array(out)
+        world = training_world(cfg, k, cfg.train.heldout_base_seed)
+        for s in range(n_seeds):
+            env = TeamEnv(world, cfg.sim)
+            out[k, s] = run_episode(env, policy, seed=10_000 + 100 * k + s, rp=rp).returns.mean()
+    return out

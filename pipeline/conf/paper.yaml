@@ -9,9 +9,10 @@ maps:
   # five starts per map so the team-size sweep (2-5 robots) uses a prefix of the same starts
   robots: 5
 train:
-  # 60 000 decisions (~1 400 episodes): the measured budget that fits the 60-minute limit on
-  # 2 cores (README, "Training budget").
-  decisions: 60000
+  # 40 000 decisions (~1 100 episodes, ~25 minutes): the learning curve of a 20 000-decision
+  # run levels off after ~8 000 (README, "Training budget"); 40 000 is five times that and
+  # leaves the whole reproduction well inside 90 minutes.
+  decisions: 40000
   heldout_maps: 20
   threads: 1
   checkpoint_every: 100
@@ -28,3 +29,6 @@ evaluate:
        comms: [range20, drop50, delay10], map_sets: [main]}
     - {name: map_size, methods: [learned, nearest, em], team_sizes: [3],
        comms: [perfect], map_sets: [small, large]}
+figures:
+  dpi: 110
+  docs: true

@@ -11,6 +11,7 @@ sim:
 train:
   decisions: 300
   heldout_maps: 3
+  heldout_seeds: 1
   checkpoint_every: 5
   snapshot_every: 10
   dqn:

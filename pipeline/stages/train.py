@@ -81,10 +81,11 @@ def evidence(cfg: Config, trainer: Trainer) -> dict:
     training-distribution maps (paired by map; bootstrap 95 % interval of the mean difference)."""
     log = pd.DataFrame(trainer.log)
     k = max(1, len(log) // 10)
-    n = cfg.train.heldout_maps
-    greedy = heldout_returns(cfg, GreedyPolicy(trainer.dqn.q), n)
-    rand = heldout_returns(cfg, RandomFrontier(seed=cfg.train.seed), n)
-    diff = greedy - rand
+    n, seeds = cfg.train.heldout_maps, cfg.train.heldout_seeds
+    greedy = heldout_returns(cfg, GreedyPolicy(trainer.dqn.q), n, seeds)
+    rand = heldout_returns(cfg, RandomFrontier(seed=cfg.train.seed), n, seeds)
+    # paired by (map, seed); the interval resamples maps (their mean differences)
+    diff = (greedy - rand).mean(axis=1)
     if n >= 2 and np.ptp(diff) > 0:
         ci = bootstrap((diff,), np.mean, confidence_level=0.95, n_resamples=10_000,
                        rng=np.random.default_rng(0)).confidence_interval
@@ -95,7 +96,7 @@ def evidence(cfg: Config, trainer: Trainer) -> dict:
         "episodes": len(log), "decisions": trainer.decisions, "updates": trainer.dqn.updates,
         "return_first_10pct": float(log["return_mean"].iloc[:k].mean()),
         "return_last_10pct": float(log["return_mean"].iloc[-k:].mean()),
-        "heldout_maps": n,
+        "heldout_maps": n, "heldout_seeds": seeds,
         "heldout_greedy_mean": float(greedy.mean()), "heldout_random_mean": float(rand.mean()),
         "heldout_diff_mean": float(diff.mean()), "heldout_diff_ci95": [lo, hi],
         "heldout_greedy": greedy.tolist(), "heldout_random": rand.tolist(),
