@@ -99,11 +99,11 @@ def learning_curve(log, smooth: int):
     return fig
 
 
-def revisit_before_after(before, after):
+def revisit_before_after(before, after, method: str = "learned"):
     """Fig. 5: a revisit decision (left) and the map at the robot's next decision (right)."""
     with plt.rc_context(STYLE):
         fig, axes = plt.subplots(1, 2, figsize=(6.8, 3.4))
-        for ax, snap, title in ((axes[0], before, f"decision at step {before.step}"),
+        for ax, snap, title in ((axes[0], before, f"{method}: revisit at step {before.step}"),
                                 (axes[1], after, f"next decision, step {after.step}")):
             draw_virtual_map(ax, snap.vm, snap.landmarks, snap.trajectories, snap.pose,
                              before.goal if snap is before else None, title=title)

@@ -72,15 +72,19 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
                                        snap.goal, title=f"virtual map, step {snap.step}"),
               out, "fig3_virtual_map", dpi)
         _save(plots.learning_curve(log, cfg.figures.smooth), out, "fig4_learning_curve", dpi)
-        main_dec = decisions[decisions["episode_id"].isin(learned["episode_id"])]
-        pick = pick_revisit(main_dec)
-        if pick is not None:
-            eid, a, b = pick
-            snaps = replay(tasks[eid], {a, b})
-            _save(plots.revisit_before_after(snaps[a], snaps[b]), out, "fig5_revisit", dpi)
         base_ids = episodes[(episodes["team_size"] == cfg.sim.team_size) &
                             (episodes["comm"].isin(["perfect", "none"])) &
                             (episodes["map_set"] == "main")]["episode_id"]
+        # Fig. 5 from the learned policy's revisits; if it made none, from any method's
+        pick = pick_revisit(decisions[decisions["episode_id"].isin(learned["episode_id"])]) or \
+            pick_revisit(decisions[decisions["episode_id"].isin(base_ids)])
+        if pick is None:
+            raise RuntimeError("no revisiting decision in the evaluation: Fig. 5 has nothing "
+                               "to show")
+        eid, a, b = pick
+        snaps = replay(tasks[eid], {a, b})
+        _save(plots.revisit_before_after(snaps[a], snaps[b], eid.split("|")[0]), out,
+              "fig5_revisit", dpi)
         bd = decisions[decisions["episode_id"].isin(base_ids)]
         _save(plots.metric_vs_distance(bd, "rmse_pose", "pose RMSE (m)",
                                        cfg.figures.distance_bin), out, "rmse_vs_distance", dpi)
