@@ -11,7 +11,7 @@ CONFIG  ?= paper
 ARGS    ?=
 BASE    ?= HEAD
 
-.PHONY: setup all smoke maps train evaluate tables figures status test diff bench clean
+.PHONY: setup all smoke maps train select evaluate tables figures status test diff bench clean
 
 setup: $(STAMP)
 
@@ -26,7 +26,7 @@ all: setup
 smoke: setup
 	$(PY) -m pipeline all --config smoke $(ARGS)
 
-maps train evaluate tables figures status bench: setup
+maps train select evaluate tables figures status bench: setup
 	$(PY) -m pipeline $@ --config $(CONFIG) $(ARGS)
 
 # REF=1 compares with results/reference/$(CONFIG).json at BASE instead of rerunning BASE

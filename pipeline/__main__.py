@@ -10,7 +10,7 @@ from pathlib import Path
 
 from pipeline.config import ConfigError, available_configs, load_config
 
-COMMANDS = ("maps", "train", "evaluate", "tables", "figures", "all", "status", "diff", "bench")
+COMMANDS = ("maps", "train", "select", "evaluate", "tables", "figures", "all", "status", "diff", "bench")
 
 
 def _parser() -> argparse.ArgumentParser:

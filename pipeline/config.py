@@ -297,6 +297,16 @@ class TrainConfig:
     dqn: DQNConfig = field(default_factory=DQNConfig)
 
 
+@dataclass
+class SelectConfig:
+    # The policy evaluated is the training snapshot (or final weights) with the best mean return
+    # on these validation maps, drawn from their own base seed (disjoint from training,
+    # held-out and evaluation maps, checked).
+    validation_maps: int = spec(10, ge=1)
+    validation_seeds: int = spec(1, ge=1)
+    validation_base_seed: int = spec(779_000, ge=0)
+
+
 # --------------------------------------------------------------------------------------------------
 # evaluate: methods x maps x seeds x team sizes x communication x map sets
 # --------------------------------------------------------------------------------------------------
@@ -404,6 +414,7 @@ class Config:
     maps: MapsConfig = field(default_factory=MapsConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    select: SelectConfig = field(default_factory=SelectConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     tables: TablesConfig = field(default_factory=TablesConfig)
     figures: FiguresConfig = field(default_factory=FiguresConfig)
@@ -509,10 +520,12 @@ def _check_consistency(cfg: Config) -> None:
                           f"sensing range ({cfg.sim.rendezvous.max_range} m) so that robot 0 "
                           f"observes every teammate at the start")
     t = cfg.train
-    if len({m.base_seed, t.map_base_seed, t.heldout_base_seed}) < 3:
+    if len({m.base_seed, t.map_base_seed, t.heldout_base_seed,
+            cfg.select.validation_base_seed}) < 4:
         raise ConfigError(f"train.map_base_seed = {t.map_base_seed}: training, held-out "
-                          f"(train.heldout_base_seed) and evaluation (maps.base_seed) maps must "
-                          f"come from different base seeds")
+                          f"(train.heldout_base_seed), validation (select.validation_base_seed) "
+                          f"and evaluation (maps.base_seed) maps must come from different base "
+                          f"seeds")
     if abs(m.size / cfg.sim.mapping.cell - round(m.size / cfg.sim.mapping.cell)) > 1e-9:
         raise ConfigError(f"sim.mapping.cell = {cfg.sim.mapping.cell}: must divide maps.size "
                           f"= {m.size}")

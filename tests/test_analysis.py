@@ -151,3 +151,21 @@ def test_every_figure_builds_as_pdf_and_png(smoke_outputs, name):
     for ext in ("pdf", "png"):
         p = figs / f"{name}.{ext}"
         assert p.is_file() and p.stat().st_size > 1000, p
+
+
+def test_select_keeps_the_best_validated_candidate(smoke_outputs):
+    import torch
+    root, cfg = smoke_outputs
+    sel = next((root / "results" / "select").glob("*/selection.csv")).parent
+    train = next((root / "results" / "train").glob("*/policy.pt")).parent
+    table = pd.read_csv(sel / "selection.csv")
+    snaps = sorted(p.stem for p in (train / "snapshots").glob("*.pt"))
+    assert list(table["candidate"]) == snaps + ["final"]
+    evidence = json.loads((sel / "heldout.json").read_text())
+    best = table.loc[table["validation_return"].idxmax(), "candidate"]
+    assert evidence["selected"] == best
+    src = train / "policy.pt" if best == "final" else train / "snapshots" / f"{best}.pt"
+    a, b = torch.load(src, weights_only=True), torch.load(sel / "policy.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    lo, hi = evidence["heldout_diff_ci95"]
+    assert lo <= evidence["heldout_diff_mean"] <= hi

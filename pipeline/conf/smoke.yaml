@@ -18,6 +18,8 @@ train:
     learning_starts: 64
     batch_size: 16
     target_every: 50
+select:
+  validation_maps: 2
 evaluate:
   map_sets:
     - {name: tiny, size: 24.0, landmarks: 2}

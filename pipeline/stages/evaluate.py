@@ -34,7 +34,7 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     sets = {"main": maps_stage.load(inputs["maps"])}
     for ms in cfg.evaluate.map_sets:
         sets[ms.name] = maps_stage.load(inputs[f"maps:{ms.name}"])
-    weights = (Path(inputs["train"]) / "policy.pt").read_bytes()
+    weights = (Path(inputs["select"]) / "policy.pt").read_bytes()
     tasks = grid(cfg, sets, weights, reward_params(cfg), net_params(cfg))
     ev = cfg.evaluate
     executor = make_executor(ev.executor, ev.workers, ev.scheduler)
@@ -55,7 +55,7 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 
 STAGE = Stage(name="evaluate", area="results",
               sections=("evaluate", "sim", "train.reward", "train.net"),
-              inputs=("maps", "train"),
+              inputs=("maps", "select"),
               code=("stages/evaluate.py", "evaluation.py", "methods.py", "parallel.py", "agents",
                     "sim", "mapping"),
               run=run, variants=map_set_configs, exclude=EXECUTION_KEYS)

@@ -51,7 +51,7 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     decisions = pd.read_csv(tab / "decisions.csv")
     episodes = pd.read_csv(tab / "episodes.csv")
     log = pd.read_csv(Path(inputs["train"]) / "train_log.csv")
-    weights = (Path(inputs["train"]) / "policy.pt").read_bytes()
+    weights = (Path(inputs["select"]) / "policy.pt").read_bytes()
     sets = {"main": maps_stage.load(inputs["maps"])}
     tasks = {f"{t.method}|{t.map_set}|{t.map_index}|{t.seed_index}|{t.team_size}|{t.comm.name}": t
              for t in grid(cfg, sets | {k: [] for k in _extra_sets(cfg)}, weights,
@@ -107,7 +107,7 @@ def _extra_sets(cfg: Config) -> list[str]:
 
 STAGE = Stage(name="figures", area="results", sections=("figures", "sim", "evaluate",
                                                         "train.reward", "train.net"),
-              inputs=("maps", "train", "tables"),
+              inputs=("maps", "train", "select", "tables"),
               code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py",
                     "methods.py", "agents", "sim", "mapping"),
               run=run, exclude=("evaluate.executor", "evaluate.workers", "evaluate.scheduler"),
