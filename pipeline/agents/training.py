@@ -14,8 +14,11 @@ import dataclasses
 
 import numpy as np
 import torch
+from scipy.stats import bootstrap
 
-from pipeline.agents.gcn_dqn import DQN, DQNParams, NetParams, ReplayBuffer, Transition
+from pipeline.agents.baselines import RandomFrontier
+from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, ReplayBuffer, Transition,
+                                     greedy_actions)
 from pipeline.config import Config
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
@@ -61,7 +64,6 @@ class GreedyPolicy:
 
     @torch.no_grad()
     def choose(self, obs, env) -> int:
-        from pipeline.agents.gcn_dqn import greedy_actions
         a, _ = greedy_actions(self.q(obs.graph), obs.graph)
         return int(a[0])
 
@@ -135,14 +137,44 @@ class Trainer:
         self.episode, self.decisions, self.log = d["episode"], d["decisions"], list(d["log"])
 
 
-def heldout_returns(cfg: Config, policy, n_maps: int, n_seeds: int = 1) -> np.ndarray:
-    """Mean return per episode of `policy` on the held-out training-distribution maps:
-    (n_maps, n_seeds), the same episode seeds for every policy (paired)."""
+def heldout_returns(cfg: Config, policy, n_maps: int, n_seeds: int = 1,
+                    base_seed: int | None = None, seed_offset: int = 10_000) -> np.ndarray:
+    """Mean return per episode of `policy` on training-distribution maps drawn from `base_seed`
+    (default: the held-out maps): (n_maps, n_seeds), the same episode seeds for every policy
+    (paired)."""
     rp = reward_params(cfg)
+    base = cfg.train.heldout_base_seed if base_seed is None else base_seed
     out = np.zeros((n_maps, n_seeds))
     for k in range(n_maps):
-        world = training_world(cfg, k, cfg.train.heldout_base_seed)
+        world = training_world(cfg, k, base)
         for s in range(n_seeds):
             env = TeamEnv(world, cfg.sim)
-            out[k, s] = run_episode(env, policy, seed=10_000 + 100 * k + s, rp=rp).returns.mean()
+            out[k, s] = run_episode(env, policy, seed=seed_offset + 100 * k + s,
+                                    rp=rp).returns.mean()
     return out
+
+
+def learning_evidence(cfg: Config, log: list[dict], q: torch.nn.Module) -> dict:
+    """Early vs late training returns (first and last 10 % of episodes), and the greedy policy
+    of `q` against random frontier on the held-out maps, paired by (map, seed), with a bootstrap
+    95 % interval of the mean difference that resamples maps."""
+    returns = np.array([row["return_mean"] for row in log])
+    k = max(1, len(returns) // 10)
+    n, seeds = cfg.train.heldout_maps, cfg.train.heldout_seeds
+    greedy = heldout_returns(cfg, GreedyPolicy(q), n, seeds)
+    rand = heldout_returns(cfg, RandomFrontier(seed=cfg.train.seed), n, seeds)
+    diff = (greedy - rand).mean(axis=1)
+    lo = hi = float(diff.mean())
+    if n >= 2 and np.ptp(diff) > 0:
+        ci = bootstrap((diff,), np.mean, confidence_level=0.95, n_resamples=10_000,
+                       rng=np.random.default_rng(0)).confidence_interval
+        lo, hi = float(ci.low), float(ci.high)
+    return {
+        "episodes": len(log), "decisions": int(log[-1]["decisions_total"]) if log else 0,
+        "return_first_10pct": float(returns[:k].mean()),
+        "return_last_10pct": float(returns[-k:].mean()),
+        "heldout_maps": n, "heldout_seeds": seeds,
+        "heldout_greedy_mean": float(greedy.mean()), "heldout_random_mean": float(rand.mean()),
+        "heldout_diff_mean": float(diff.mean()), "heldout_diff_ci95": [lo, hi],
+        "heldout_greedy": greedy.tolist(), "heldout_random": rand.tolist(),
+    }

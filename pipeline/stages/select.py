@@ -19,29 +19,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from scipy.stats import bootstrap
 from tqdm import tqdm
 
-from pipeline.agents.baselines import RandomFrontier
 from pipeline.agents.gcn_dqn import QNetwork
-from pipeline.agents.training import (GreedyPolicy, heldout_returns, net_params, reward_params,
-                                      training_world)
+from pipeline.agents.training import (GreedyPolicy, heldout_returns, learning_evidence,
+                                      net_params)
 from pipeline.cache import Stage
 from pipeline.config import Config
-from pipeline.sim.episode import TeamEnv
-from pipeline.sim.rollout import run_episode
-
-
-def validation_returns(cfg: Config, policy) -> np.ndarray:
-    """(maps, seeds) mean returns of `policy` on the validation maps."""
-    s, rp = cfg.select, reward_params(cfg)
-    out = np.zeros((s.validation_maps, s.validation_seeds))
-    for k in range(s.validation_maps):
-        world = training_world(cfg, k, s.validation_base_seed)
-        for j in range(s.validation_seeds):
-            env = TeamEnv(world, cfg.sim)
-            out[k, j] = run_episode(env, policy, seed=20_000 + 100 * k + j, rp=rp).returns.mean()
-    return out
 
 
 def candidates(train_dir: Path) -> list[tuple[str, Path]]:
@@ -61,40 +45,20 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     train_dir = Path(inputs["train"])
     rows = []
     for name, path in tqdm(candidates(train_dir), desc="select", unit="policy"):
-        r = validation_returns(cfg, GreedyPolicy(_q(cfg, path)))
+        r = heldout_returns(cfg, GreedyPolicy(_q(cfg, path)), cfg.select.validation_maps,
+                            cfg.select.validation_seeds, base_seed=cfg.select.validation_base_seed,
+                            seed_offset=20_000)
         rows.append({"candidate": name, "validation_return": float(r.mean())})
     table = pd.DataFrame(rows)
     table.to_csv(out / "selection.csv", index=False)
     best = table.iloc[int(np.argmax(table["validation_return"].to_numpy()))]
     chosen = dict(candidates(train_dir))[best["candidate"]]
     shutil.copyfile(chosen, out / "policy.pt")
-    log = pd.read_csv(train_dir / "train_log.csv")
+    log = pd.read_csv(train_dir / "train_log.csv").to_dict("records")
     evidence = learning_evidence(cfg, log, _q(cfg, chosen))
     evidence["selected"] = str(best["candidate"])
     evidence["selected_validation_return"] = float(best["validation_return"])
     (out / "heldout.json").write_text(json.dumps(evidence, indent=2) + "\n")
-
-
-def learning_evidence(cfg: Config, log: pd.DataFrame, q) -> dict:
-    k = max(1, len(log) // 10)
-    n, seeds = cfg.train.heldout_maps, cfg.train.heldout_seeds
-    greedy = heldout_returns(cfg, GreedyPolicy(q), n, seeds)
-    rand = heldout_returns(cfg, RandomFrontier(seed=cfg.train.seed), n, seeds)
-    diff = (greedy - rand).mean(axis=1)   # paired by (map, seed); maps are resampled
-    lo = hi = float(diff.mean())
-    if n >= 2 and np.ptp(diff) > 0:
-        ci = bootstrap((diff,), np.mean, confidence_level=0.95, n_resamples=10_000,
-                       rng=np.random.default_rng(0)).confidence_interval
-        lo, hi = float(ci.low), float(ci.high)
-    return {
-        "episodes": len(log), "decisions": int(log["decisions_total"].iloc[-1]),
-        "return_first_10pct": float(log["return_mean"].iloc[:k].mean()),
-        "return_last_10pct": float(log["return_mean"].iloc[-k:].mean()),
-        "heldout_maps": n, "heldout_seeds": seeds,
-        "heldout_greedy_mean": float(greedy.mean()), "heldout_random_mean": float(rand.mean()),
-        "heldout_diff_mean": float(diff.mean()), "heldout_diff_ci95": [lo, hi],
-        "heldout_greedy": greedy.tolist(), "heldout_random": rand.tolist(),
-    }
 
 
 STAGE = Stage(name="select", area="results", sections=("maps", "sim", "train", "select"),

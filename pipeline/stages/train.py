@@ -15,14 +15,11 @@ import json
 import os
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import torch
-from scipy.stats import bootstrap
 from tqdm import tqdm
 
-from pipeline.agents.baselines import RandomFrontier
-from pipeline.agents.training import GreedyPolicy, Trainer, heldout_returns
+from pipeline.agents.training import Trainer, learning_evidence
 from pipeline.cache import Stage
 from pipeline.config import Config
 
@@ -77,30 +74,9 @@ def run(cfg: Config, inputs: dict, out: Path, work: Path) -> None:
 
 
 def evidence(cfg: Config, trainer: Trainer) -> dict:
-    """The learning evidence: early vs late training returns, and greedy vs random on held-out
-    training-distribution maps (paired by map; bootstrap 95 % interval of the mean difference)."""
-    log = pd.DataFrame(trainer.log)
-    k = max(1, len(log) // 10)
-    n, seeds = cfg.train.heldout_maps, cfg.train.heldout_seeds
-    greedy = heldout_returns(cfg, GreedyPolicy(trainer.dqn.q), n, seeds)
-    rand = heldout_returns(cfg, RandomFrontier(seed=cfg.train.seed), n, seeds)
-    # paired by (map, seed); the interval resamples maps (their mean differences)
-    diff = (greedy - rand).mean(axis=1)
-    if n >= 2 and np.ptp(diff) > 0:
-        ci = bootstrap((diff,), np.mean, confidence_level=0.95, n_resamples=10_000,
-                       rng=np.random.default_rng(0)).confidence_interval
-        lo, hi = float(ci.low), float(ci.high)
-    else:
-        lo = hi = float(diff.mean())
-    return {
-        "episodes": len(log), "decisions": trainer.decisions, "updates": trainer.dqn.updates,
-        "return_first_10pct": float(log["return_mean"].iloc[:k].mean()),
-        "return_last_10pct": float(log["return_mean"].iloc[-k:].mean()),
-        "heldout_maps": n, "heldout_seeds": seeds,
-        "heldout_greedy_mean": float(greedy.mean()), "heldout_random_mean": float(rand.mean()),
-        "heldout_diff_mean": float(diff.mean()), "heldout_diff_ci95": [lo, hi],
-        "heldout_greedy": greedy.tolist(), "heldout_random": rand.tolist(),
-    }
+    """The learning evidence of the final weights (see `learning_evidence`)."""
+    return {**learning_evidence(cfg, trainer.log, trainer.dqn.q),
+            "updates": trainer.dqn.updates}
 
 
 STAGE = Stage(name="train", area="results", sections=("maps", "sim", "train"), inputs=(),
