@@ -252,19 +252,36 @@ class NetConfig:
 @dataclass
 class DQNConfig:
     lr: float = spec(5e-4, gt=0.0)
-    # Discount per decision. A decision spans ~10 steps; 0.95 looks ~20 decisions ahead, about
-    # a robot's share of an episode.
-    gamma: float = spec(0.95, ge=0.0, le=1.0)
+    # The learning rate falls linearly from lr to lr * lr_end_fraction over the training
+    # decisions (1 = constant). Ours: 0.1. With a constant rate the greedy policy of the
+    # paper-config run peaked mid-training and drifted down (README, "Training budget").
+    lr_end_fraction: float = spec(0.1, gt=0.0, le=1.0)
+    # Decisions per stored transition: targets sum n rewards, then bootstrap with gamma^n.
+    # Ours: 3, so the -100 of a sigma_max failure reaches the decisions that led to it in one
+    # update instead of three (measured: fewer failures than one-step targets).
+    n_step: int = spec(3, ge=1)
+    # Discount per decision. A decision spans ~10 steps and a robot makes ~12 per episode;
+    # 0.99 (the single-robot predecessor's value) values a failure ten decisions away at 0.9
+    # of its size (0.95: 0.6). Measured against 0.95 in README, "Training budget".
+    gamma: float = spec(0.99, ge=0.0, le=1.0)
     batch_size: int = spec(32, ge=1)
-    buffer_size: int = spec(20_000, ge=1)
+    # Ours: 50 000, more than a paper-config run collects, so nothing is forgotten; a 20 000
+    # buffer filled with the late greedy policy's data and the policy drifted.
+    buffer_size: int = spec(50_000, ge=1)
     learning_starts: int = spec(500, ge=0)
-    train_every: int = spec(4, ge=1)
+    # Decisions between updates. Ours: 1. An update costs ~3 ms against ~40 ms of simulation
+    # per decision, so one update per decision adds ~10 % to the run and four times the
+    # learning (CleanRL's Atari value, 4, left the learner data-rich and update-poor).
+    train_every: int = spec(1, ge=1)
     target_every: int = spec(500, ge=1)
     max_grad_norm: float = spec(10.0, gt=0.0)
     eps_start: float = spec(1.0, ge=0.0, le=1.0)
     eps_end: float = spec(0.05, ge=0.0, le=1.0)
     # Linear decay of epsilon over this fraction of the training decisions.
     eps_fraction: float = spec(0.5, gt=0.0, le=1.0)
+    # Fraction of the epsilon-exploratory decisions that take the nearest exploration frontier
+    # instead of a uniformly random frontier (0 = plain epsilon-greedy).
+    explore_guide: float = spec(0.0, ge=0.0, le=1.0)
     double: bool = True
     # The learner sees rewards times this factor (ours: 0.1, so the paper's -100/+300 bonuses
     # give Q values of tens, where the Huber loss is still quadratic for typical TD errors);
@@ -282,10 +299,10 @@ class TrainConfig:
     # geometry: disjoint from the evaluation maps (a different base seed, checked).
     map_base_seed: int = spec(777_000, ge=0)
     # Held-out training-distribution maps for the learning evidence (greedy vs random), and
-    # episodes (seeds) per map: returns swing by -100/+300 on single events, so three paired
-    # episodes per map narrow the interval of the mean difference by about sqrt(3).
+    # episodes (seeds) per map: returns swing by -100/+300 on single events, so five paired
+    # episodes per map narrow the interval of the mean difference by about sqrt(5).
     heldout_maps: int = spec(20, ge=1)
-    heldout_seeds: int = spec(3, ge=1)
+    heldout_seeds: int = spec(5, ge=1)
     heldout_base_seed: int = spec(778_000, ge=0)
     # Torch threads for the learner; results do not depend on it beyond floating-point noise.
     threads: int = spec(1, ge=1)
@@ -302,8 +319,10 @@ class SelectConfig:
     # The policy evaluated is the training snapshot (or final weights) with the best mean return
     # on these validation maps, drawn from their own base seed (disjoint from training,
     # held-out and evaluation maps, checked).
-    validation_maps: int = spec(10, ge=1)
-    validation_seeds: int = spec(1, ge=1)
+    # Ours: 20 maps x 3 seeds. With 10 x 1 the choice followed single -100 events: it preferred
+    # a snapshot whose held-out return was 3 below the final weights'.
+    validation_maps: int = spec(20, ge=1)
+    validation_seeds: int = spec(3, ge=1)
     validation_base_seed: int = spec(779_000, ge=0)
 
 

@@ -115,6 +115,72 @@ def test_learns_a_task_with_a_known_right_frontier():
     assert agent.updates <= 400 and hits >= 90
 
 
+def _params(**kw) -> DQNParams:
+    base = dict(lr=1e-3, gamma=0.9, batch_size=4, buffer_size=100, learning_starts=0,
+                train_every=1, target_every=50, max_grad_norm=10.0, eps_start=1.0,
+                eps_end=1.0, eps_decay_decisions=1, double=True)
+    return DQNParams(**{**base, **kw})
+
+
+def test_learning_rate_falls_linearly_and_reaches_the_optimiser():
+    agent = DQN(NET, _params(lr_end_fraction=0.1, lr_decay_decisions=100), seed=0)
+    np.testing.assert_allclose([agent.lr(d) for d in (0, 50, 100, 500)],
+                               [1e-3, 5.5e-4, 1e-4, 1e-4])
+    assert DQN(NET, _params(), seed=0).lr(10_000) == 1e-3      # fraction 1: constant
+    rng = np.random.default_rng(5)
+    batch = [Transition(_graph(1, 3, rng), 0, 1.0, None, True, 0.9) for _ in range(4)]
+    agent.update(batch, lr=agent.lr(50))
+    assert agent.opt.param_groups[0]["lr"] == pytest.approx(5.5e-4)
+
+
+def test_guided_exploration_takes_the_guide_in_its_share_of_random_decisions():
+    rng = np.random.default_rng(6)
+    g = _graph(2, 5, rng)
+    always = DQN(NET, _params(explore_guide=1.0), seed=0)
+    assert {always.act(g, 1.0, rng, guide=3) for _ in range(50)} == {3}
+    assert always.act(g, 0.0, rng, guide=3) == always.greedy(g)   # greedy ignores the guide
+    never = DQN(NET, _params(explore_guide=0.0), seed=0)
+    picks = np.array([never.act(g, 1.0, rng, guide=3) for _ in range(2000)])
+    np.testing.assert_allclose(np.bincount(picks, minlength=5) / 2000, 0.2, atol=0.03)
+    half = DQN(NET, _params(explore_guide=0.5), seed=0)
+    picks = np.array([half.act(g, 1.0, rng, guide=3) for _ in range(4000)])
+    share = np.bincount(picks, minlength=5) / 4000
+    np.testing.assert_allclose(share, [0.1, 0.1, 0.1, 0.6, 0.1], atol=0.03)
+
+
+def test_n_step_transitions_sum_discounted_rewards_and_stop_at_termination():
+    from pipeline.agents.gcn_dqn import NStep
+    g = 0.9
+    states = [f"s{i}" for i in range(8)]
+
+    def one(i, r, terminated=False, last=False):
+        nxt = None if terminated else states[i + 1]
+        return Transition(states[i], i, r, nxt, terminated, g)
+
+    acc = NStep(3)
+    assert acc.push(0, one(0, 1.0)) == [] and acc.push(0, one(1, 2.0)) == []
+    # robot 1's transitions interleave without mixing with robot 0's
+    assert acc.push(1, one(5, 7.0)) == []
+    (a,) = acc.push(0, one(2, 3.0))
+    assert (a.state, a.action, a.next_state, a.terminated) == ("s0", 0, "s3", False)
+    assert a.reward == pytest.approx(1 + g * 2 + g * g * 3) and a.gamma == pytest.approx(g ** 3)
+    # termination: every pending transition ends at the terminal one, no bootstrap
+    done = acc.push(0, one(3, -100.0, terminated=True))
+    assert [t.state for t in done] == ["s1", "s2", "s3"]
+    assert all(t.terminated and t.next_state is None for t in done)
+    assert done[0].reward == pytest.approx(2 + g * 3 + g * g * -100)
+    assert done[2].reward == -100.0 and done[2].gamma == pytest.approx(g)
+    # truncation: the tails of the robots still pending bootstrap from their last next state
+    (tail,) = acc.flush()
+    assert (tail.state, tail.next_state, tail.terminated) == ("s5", "s6", False)
+    assert tail.reward == 7.0 and tail.gamma == pytest.approx(g)
+    assert acc.flush() == []
+    # n = 1 is the one-step transition itself
+    t = one(0, 1.5)
+    (same,) = NStep(1).push(0, t)
+    assert (same.reward, same.gamma, same.next_state) == (1.5, g, "s1")
+
+
 def test_network_outputs_one_q_per_vertex():
     rng = np.random.default_rng(4)
     g = _graph(3, 4, rng)

@@ -145,6 +145,44 @@ class Transition:
     gamma: float              # discount over the transition (gamma per decision)
 
 
+class NStep:
+    """Turns each robot's one-decision transitions into n-decision ones:
+    reward r_t + g r_{t+1} + ... + g^(n-1) r_{t+n-1}, next state s_{t+n}, discount g^n, terminated
+    if the episode terminated within the n decisions. `push` returns the transitions that are
+    complete; `flush` (at the end of an episode) the shorter tails of every robot."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.pending: dict[int, list[Transition]] = {}
+
+    def _merge(self, items: list[Transition]) -> Transition:
+        reward, discount = 0.0, 1.0
+        for t in items:
+            reward += discount * t.reward
+            discount *= t.gamma
+        last = items[-1]
+        return Transition(items[0].state, items[0].action, reward, last.next_state,
+                          last.terminated, discount)
+
+    def push(self, robot: int, t: Transition) -> list[Transition]:
+        q = self.pending.setdefault(robot, [])
+        q.append(t)
+        if t.terminated or t.next_state is None:
+            return self._drain(robot)
+        if len(q) < self.n:
+            return []
+        out = self._merge(q)
+        q.pop(0)
+        return [out]
+
+    def _drain(self, robot: int) -> list[Transition]:
+        q = self.pending.pop(robot, [])
+        return [self._merge(q[i:]) for i in range(len(q))]
+
+    def flush(self) -> list[Transition]:
+        return [t for r in sorted(self.pending) for t in self._drain(r)]
+
+
 class ReplayBuffer:
     """A ring buffer of transitions; sampling draws from the generator it is given."""
 
@@ -187,6 +225,10 @@ class DQNParams:
     eps_end: float
     eps_decay_decisions: int    # linear decay of epsilon over this many decisions
     double: bool
+    lr_end_fraction: float = 1.0    # lr falls linearly to lr * this over lr_decay_decisions
+    lr_decay_decisions: int = 1
+    explore_guide: float = 0.0      # share of exploratory decisions that follow the guide
+    n_step: int = 1                 # decisions per stored transition (multi-step targets)
 
 
 class DQN:
@@ -204,11 +246,20 @@ class DQN:
         frac = min(1.0, decisions / max(1, self.p.eps_decay_decisions))
         return self.p.eps_start + frac * (self.p.eps_end - self.p.eps_start)
 
+    def lr(self, decisions: int) -> float:
+        frac = min(1.0, decisions / max(1, self.p.lr_decay_decisions))
+        return self.p.lr * (1.0 + frac * (self.p.lr_end_fraction - 1.0))
+
     @torch.no_grad()
-    def act(self, state: Data, eps: float, rng: np.random.Generator) -> int:
-        """Epsilon-greedy over the allowed frontiers of one graph."""
+    def act(self, state: Data, eps: float, rng: np.random.Generator,
+            guide: int | None = None) -> int:
+        """Epsilon-greedy over the allowed frontiers of one graph. An exploratory decision takes
+        `guide` (a heuristic's choice) with probability explore_guide, else a uniform frontier."""
         allowed = np.flatnonzero(state.action_mask.numpy())
         if rng.uniform() < eps:
+            if guide is not None and self.p.explore_guide > 0 and \
+                    rng.uniform() < self.p.explore_guide:
+                return int(guide)
             return int(allowed[rng.integers(len(allowed))])
         return self.greedy(state)
 
@@ -217,7 +268,10 @@ class DQN:
         a, _ = greedy_actions(self.q(state), state)
         return int(a[0])
 
-    def update(self, batch: list[Transition]) -> float:
+    def update(self, batch: list[Transition], lr: float | None = None) -> float:
+        if lr is not None:
+            for group in self.opt.param_groups:
+                group["lr"] = lr
         states = Batch.from_data_list([t.state for t in batch])
         live = [t for t in batch if t.next_state is not None]
         reward = torch.tensor([t.reward for t in batch], dtype=torch.float32)

@@ -16,8 +16,8 @@ import numpy as np
 import torch
 from scipy.stats import bootstrap
 
-from pipeline.agents.baselines import RandomFrontier
-from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, ReplayBuffer, Transition,
+from pipeline.agents.baselines import NearestFrontier, RandomFrontier
+from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, ReplayBuffer, Transition,
                                      greedy_actions)
 from pipeline.config import Config
 from pipeline.sim.episode import TeamEnv
@@ -46,7 +46,9 @@ def dqn_params(cfg: Config) -> DQNParams:
                      target_every=d.target_every, max_grad_norm=d.max_grad_norm,
                      eps_start=d.eps_start, eps_end=d.eps_end,
                      eps_decay_decisions=int(d.eps_fraction * cfg.train.decisions),
-                     double=d.double)
+                     double=d.double, lr_end_fraction=d.lr_end_fraction,
+                     lr_decay_decisions=cfg.train.decisions, explore_guide=d.explore_guide,
+                     n_step=d.n_step)
 
 
 def training_world(cfg: Config, k: int, base_seed: int | None = None):
@@ -71,10 +73,12 @@ class GreedyPolicy:
 class _EpsilonGreedy:
     def __init__(self, trainer: "Trainer"):
         self.t = trainer
+        self.guide = NearestFrontier()
 
     def choose(self, obs, env) -> int:
         eps = self.t.dqn.epsilon(self.t.decisions)
-        return self.t.dqn.act(obs.graph, eps, self.t.rng)
+        guide = self.guide.choose(obs, env) if self.t.p.explore_guide > 0 else None
+        return self.t.dqn.act(obs.graph, eps, self.t.rng, guide)
 
 
 class Trainer:
@@ -85,6 +89,7 @@ class Trainer:
         self.reward_scale = cfg.train.dqn.reward_scale
         self.dqn = DQN(net_params(cfg), self.p, seed=cfg.train.seed)
         self.buffer = ReplayBuffer(self.p.buffer_size)
+        self.nstep = NStep(self.p.n_step)   # empty between episodes
         self.rng = np.random.default_rng([cfg.train.seed, 1])  # exploration and minibatches
         self.episode = 0
         self.decisions = 0
@@ -96,12 +101,15 @@ class Trainer:
         return self.decisions >= self.cfg.train.decisions
 
     def _on_transition(self, tr) -> None:
-        self.buffer.add(Transition(tr.state, tr.action, tr.reward * self.reward_scale,
-                                   tr.next_state, tr.terminated, self.p.gamma))
+        one = Transition(tr.state, tr.action, tr.reward * self.reward_scale, tr.next_state,
+                         tr.terminated, self.p.gamma)
+        for t in self.nstep.push(tr.robot, one):
+            self.buffer.add(t)
         self.decisions += 1
         if len(self.buffer) >= max(self.p.learning_starts, self.p.batch_size) and \
                 self.decisions % self.p.train_every == 0:
-            self._losses.append(self.dqn.update(self.buffer.sample(self.p.batch_size, self.rng)))
+            self._losses.append(self.dqn.update(self.buffer.sample(self.p.batch_size, self.rng),
+                                                lr=self.dqn.lr(self.decisions)))
 
     def run_episode(self) -> dict:
         """One training episode; returns its log row."""
@@ -111,9 +119,12 @@ class Trainer:
         eps = self.dqn.epsilon(self.decisions)
         s = run_episode(env, _EpsilonGreedy(self), seed=k, rp=self.rp,
                         on_transition=self._on_transition)
+        for t in self.nstep.flush():        # truncated episodes leave tails behind
+            self.buffer.add(t)
         row = {
             "episode": k, "decisions_total": self.decisions, "updates": self.dqn.updates,
             "steps": s.steps, "decisions": s.decisions, "epsilon": round(eps, 6),
+            "lr": self.dqn.lr(self.decisions),
             "loss": float(np.mean(self._losses)) if self._losses else float("nan"),
             "return_mean": float(s.returns.mean()),
             **{f"return_{r}": float(v) for r, v in enumerate(s.returns)},
