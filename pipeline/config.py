@@ -269,9 +269,10 @@ class DQNConfig:
     # buffer filled with the late greedy policy's data and the policy drifted.
     buffer_size: int = spec(50_000, ge=1)
     learning_starts: int = spec(500, ge=0)
-    # Decisions between updates. Ours: 1. An update costs ~3 ms against ~40 ms of simulation
-    # per decision, so one update per decision adds ~10 % to the run and four times the
-    # learning (CleanRL's Atari value, 4, left the learner data-rich and update-poor).
+    # Decisions between updates. Ours: 1. `make bench`: an update (batch 32) costs ~14 ms, a
+    # collected decision ~19 ms, so one update per decision keeps the simulator the larger
+    # share and gives four times the learning of CleanRL's Atari value, 4 (measured better:
+    # README, "Training budget"); the paper-config run fits the 60-minute budget.
     train_every: int = spec(1, ge=1)
     target_every: int = spec(500, ge=1)
     max_grad_norm: float = spec(10.0, gt=0.0)
