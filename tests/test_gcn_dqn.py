@@ -89,13 +89,17 @@ def test_double_dqn_picks_with_online_values_with_target():
     assert float(td_targets(r, term, online, nxt, target, g, double=False)) == 8.0
 
 
+def _params(**kw) -> DQNParams:
+    base = dict(lr=1e-3, gamma=0.9, batch_size=4, buffer_size=100, learning_starts=0,
+                train_every=1, target_every=50, max_grad_norm=10.0, eps_start=1.0,
+                eps_end=1.0, eps_decay_decisions=1, double=True)
+    return DQNParams(**{**base, **kw})
+
+
 def test_learns_a_task_with_a_known_right_frontier():
     """One frontier always pays 1, the others 0 (one-step episodes): within a few hundred
     updates the greedy policy picks it on fresh graphs."""
-    p = DQNParams(lr=3e-3, gamma=0.0, batch_size=32, buffer_size=2000, learning_starts=0,
-                  train_every=1, target_every=50, max_grad_norm=10.0, eps_start=1.0,
-                  eps_end=1.0, eps_decay_decisions=1, double=True)
-    agent = DQN(NET, p, seed=0)
+    agent = DQN(NET, _params(lr=3e-3, gamma=0.0, batch_size=32, buffer_size=2000), seed=0)
     rng = np.random.default_rng(3)
     from pipeline.agents.gcn_dqn import ReplayBuffer
     buf = ReplayBuffer(2000)
@@ -113,13 +117,6 @@ def test_learns_a_task_with_a_known_right_frontier():
         good = int(rng.integers(F))
         hits += agent.greedy(_graph(int(rng.integers(0, 4)), F, rng, good=good)) == good
     assert agent.updates <= 400 and hits >= 90
-
-
-def _params(**kw) -> DQNParams:
-    base = dict(lr=1e-3, gamma=0.9, batch_size=4, buffer_size=100, learning_starts=0,
-                train_every=1, target_every=50, max_grad_norm=10.0, eps_start=1.0,
-                eps_end=1.0, eps_decay_decisions=1, double=True)
-    return DQNParams(**{**base, **kw})
 
 
 def test_learning_rate_falls_linearly_and_reaches_the_optimiser():
