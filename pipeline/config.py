@@ -269,25 +269,32 @@ class DQNConfig:
     # buffer filled with the late greedy policy's data and the policy drifted.
     buffer_size: int = spec(50_000, ge=1)
     learning_starts: int = spec(500, ge=0)
-    # Decisions between updates. Ours: 1. `make bench`: an update (batch 32) costs ~14 ms, a
-    # collected decision ~19 ms, so one update per decision keeps the simulator the larger
-    # share and gives four times the learning of CleanRL's Atari value, 4 (measured better:
-    # README, "Training budget"); the paper-config run fits the 60-minute budget.
+    # Decisions between updates. Ours: 1. `make bench`: an update (batch 32, graphs of whole
+    # training episodes) costs ~14 ms, a collected decision ~23 ms, so one update per decision
+    # keeps the simulator the larger share and gives four times the learning of CleanRL's Atari
+    # value, 4 (measured better: README, "Training budget"); the paper-config run fits the
+    # 60-minute budget.
     train_every: int = spec(1, ge=1)
     target_every: int = spec(500, ge=1)
     max_grad_norm: float = spec(10.0, gt=0.0)
     eps_start: float = spec(1.0, ge=0.0, le=1.0)
     eps_end: float = spec(0.05, ge=0.0, le=1.0)
-    # Linear decay of epsilon over this fraction of the training decisions.
-    eps_fraction: float = spec(0.5, gt=0.0, le=1.0)
+    # Linear decay of epsilon over this fraction of the training decisions. Ours: 0.3 (CleanRL's
+    # DQN uses 0.5 on Atari, 0.1 on small tasks): 70 % of the decisions then act nearly
+    # greedily, so the replay holds the states the policy will meet (measured with reward_scale
+    # 0.02: README, "Training budget").
+    eps_fraction: float = spec(0.3, gt=0.0, le=1.0)
     # Fraction of the epsilon-exploratory decisions that take the nearest exploration frontier
     # instead of a uniformly random frontier (0 = plain epsilon-greedy).
     explore_guide: float = spec(0.0, ge=0.0, le=1.0)
     double: bool = True
-    # The learner sees rewards times this factor (ours: 0.1, so the paper's -100/+300 bonuses
-    # give Q values of tens, where the Huber loss is still quadratic for typical TD errors);
-    # logged returns are the paper's, unscaled.
-    reward_scale: float = spec(0.1, gt=0.0)
+    # The learner sees rewards times this factor; logged returns are the paper's, unscaled.
+    # Ours: 0.02. The Huber loss is quadratic only for TD errors below 1, so the scale decides
+    # how much a sigma_max failure (-100) weighs against everyday errors: at 0.1 a failure's
+    # error of ~12 is clipped to a slope of 1, about what an r_incre of +10 gets, and the
+    # learned policy failed more often than random frontier; at 0.02 typical errors are ~0.1
+    # and a failure's 2.5 still counts several times more (README, "Training budget").
+    reward_scale: float = spec(0.02, gt=0.0)
 
 
 @dataclass

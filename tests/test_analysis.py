@@ -169,3 +169,22 @@ def test_select_keeps_the_best_validated_candidate(smoke_outputs):
     assert all(torch.equal(a[k], b[k]) for k in a)
     lo, hi = evidence["heldout_diff_ci95"]
     assert lo <= evidence["heldout_diff_mean"] <= hi
+
+
+def test_window_gain_matches_the_normal_interval_of_a_difference_of_means():
+    from pipeline.analysis.learning import window_gain
+    rng = np.random.default_rng(11)
+    r = np.r_[rng.normal(0.0, 1.0, 300), rng.normal(1.0, 3.0, 2400), rng.normal(2.0, 2.0, 300)]
+    g = window_gain(r, 0.1)
+    first, last = r[:300], r[-300:]
+    assert g["n"] == 300 and g["first"] == pytest.approx(first.mean())
+    assert g["diff"] == pytest.approx(last.mean() - first.mean())
+    half = 1.96 * np.sqrt(first.var(ddof=1) / 300 + last.var(ddof=1) / 300)
+    lo, hi = g["ci95"]
+    assert lo == pytest.approx(g["diff"] - half, abs=0.1 * half)
+    assert hi == pytest.approx(g["diff"] + half, abs=0.1 * half)
+    assert window_gain(r, 0.1) == g            # seeded
+    with pytest.raises(ValueError, match="fraction"):
+        window_gain(r, 0.7)
+    with pytest.raises(ValueError, match="too few"):
+        window_gain(r[:1], 0.1)

@@ -8,14 +8,15 @@ import torch
 from torch_geometric.data import Batch, Data
 
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, QNetwork, Transition,
-                                     greedy_actions, masked_frontier_q, td_targets)
+                                     edge_weights, greedy_actions, masked_frontier_q,
+                                     normalise_features, prepare, td_targets)
 from pipeline.config import load_config
 from pipeline.sim.reward import RewardParams, reward
 
 NET = NetParams(hidden=16, layers=2, dist_scale=10.0, trace_scale=0.1, edge_scale=5.0)
 
 
-def _graph(n_other: int, n_frontier: int, rng, mask=None, good: int | None = None) -> Data:
+def _raw_graph(n_other: int, n_frontier: int, rng, mask=None, good: int | None = None) -> Data:
     """A star graph: current pose (row 0), other vertices, frontiers. With `good`, the good
     frontier has a distinctive feature (a small trace) the network can key on."""
     N = 1 + n_other + n_frontier
@@ -36,6 +37,50 @@ def _graph(n_other: int, n_frontier: int, rng, mask=None, good: int | None = Non
     return Data(x=torch.tensor(x), edge_index=torch.tensor(ei),
                 edge_weight=torch.tensor(np.r_[x[1:, 0], x[1:, 0]]),
                 frontier_mask=torch.tensor(fm), action_mask=torch.tensor(am))
+
+
+def _graph(*args, **kw) -> Data:
+    """The network's view (`prepare`) of a star graph."""
+    return prepare(_raw_graph(*args, **kw), NET)
+
+
+def test_prepared_adjacency_is_the_symmetric_normalised_weighted_adjacency():
+    """Against a dense computation: A_ij = 1 / (1 + d_ij / edge_scale) on the graph's edges,
+    self-loops of weight 2, D^-1/2 (A + 2I) D^-1/2; features as normalise_features gives them."""
+    rng = np.random.default_rng(7)
+    raw = _raw_graph(3, 4, rng)
+    n = raw.num_nodes
+    A = np.zeros((n, n))
+    for (i, j), d in zip(raw.edge_index.T.tolist(), raw.edge_weight.tolist()):
+        A[i, j] = 1.0 / (1.0 + d / NET.edge_scale)
+    A += 2 * np.eye(n)
+    dinv = 1 / np.sqrt(A.sum(1))
+    expected = dinv[:, None] * A * dinv[None, :]
+    g = prepare(raw, NET)
+    np.testing.assert_allclose(g.adj_t.to_dense().numpy(), expected, rtol=1e-6)
+    np.testing.assert_allclose(g.x.numpy(), normalise_features(
+        raw.x, NET.dist_scale, NET.trace_scale).numpy())
+    assert torch.equal(g.frontier_mask, raw.frontier_mask)
+    assert torch.equal(edge_weights(torch.tensor([0.0, 5.0]), 5.0), torch.tensor([1.0, 0.5]))
+
+
+def test_network_is_relu_of_normalised_adjacency_products_and_batches_block_diagonally():
+    """Each layer is relu(Â H W + b) (dense Â from `prepare`); a PyG batch of prepared graphs
+    gives every graph the Q values it gets alone."""
+    rng = np.random.default_rng(8)
+    q = QNetwork(NET)
+    graphs = [_graph(int(rng.integers(0, 4)), int(rng.integers(1, 5)), rng) for _ in range(5)]
+    with torch.no_grad():
+        for g in graphs:
+            h, A = g.x, g.adj_t.to_dense()
+            for conv in q.convs:
+                h = torch.relu(A @ conv.lin(h) + conv.bias)
+            dense = q.head(torch.cat([h, h[:1].expand_as(h)], 1)).squeeze(-1)
+            torch.testing.assert_close(q(g), dense)
+        b = Batch.from_data_list(graphs)
+        out = q(b)
+        for k, g in enumerate(graphs):
+            torch.testing.assert_close(out[b.ptr[k]:b.ptr[k + 1]], q(g))
 
 
 def test_masked_argmax_only_allowed_frontiers():

@@ -8,6 +8,7 @@ handed.
 """
 
 import copy
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,41 @@ def edge_weights(distance: torch.Tensor, scale: float) -> torch.Tensor:
     """Adjacency weight of an edge of Euclidean length d: 1 / (1 + d / scale), so near vertices
     couple strongly and far ones weakly (the graph's edges are weighted by distance)."""
     return 1.0 / (1.0 + distance / scale)
+
+
+@dataclass(frozen=True)
+class NetParams:
+    hidden: int
+    layers: int
+    dist_scale: float
+    trace_scale: float
+    edge_scale: float
+
+
+def prepare(graph: Data, p: NetParams) -> Data:
+    """The network's view of one exploration graph: normalised vertex features and the
+    symmetrically normalised adjacency (distance weights, improved self-loops of weight 2) as a
+    sparse CSR matrix, plus the frontier and action masks. It depends on the graph alone, not on
+    the weights, so it is computed once per decision and stored as is in the replay buffer; PyG's
+    batching stacks the adjacencies block-diagonally and every GCN layer is one sparse product."""
+    n = graph.num_nodes
+    x = normalise_features(graph.x, p.dist_scale, p.trace_scale, graph.frontier_mask,
+                           getattr(graph, "frontier_kind", None))
+    w = edge_weights(graph.edge_weight, p.edge_scale)
+    ei, w = gcn_norm(graph.edge_index, w, n, improved=True, add_self_loops=True)
+    with warnings.catch_warnings():  # torch flags its CSR layout as beta, once per process
+        warnings.simplefilter("ignore", UserWarning)
+        adj_t = torch.sparse_coo_tensor(ei.flip(0), w, (n, n),
+                                        check_invariants=False).coalesce().to_sparse_csr()
+    return Data(x=x, adj_t=adj_t, frontier_mask=graph.frontier_mask,
+                action_mask=graph.action_mask, num_nodes=n)
+
+
+def batch_graphs(graphs: list[Data]) -> Batch:
+    """PyG's batching of prepared graphs (the adjacencies go block-diagonal)."""
+    with warnings.catch_warnings():  # torch's once-per-process note on unchecked sparse input
+        warnings.simplefilter("ignore", UserWarning)
+        return Batch.from_data_list(graphs)
 
 
 def masked_frontier_q(q: torch.Tensor, batch: Batch | Data) -> tuple[torch.Tensor, torch.Tensor]:
@@ -92,15 +128,6 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_online: to
 # --------------------------------------------------------------------------------------------------
 # the network
 # --------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class NetParams:
-    hidden: int
-    layers: int
-    dist_scale: float
-    trace_scale: float
-    edge_scale: float
-
-
 class QNetwork(nn.Module):
     """GCNConv layers over the weighted exploration graph, then a linear head: one Q per vertex."""
 
@@ -108,8 +135,7 @@ class QNetwork(nn.Module):
         super().__init__()
         self.p = p
         dims = [N_INPUT] + [p.hidden] * p.layers
-        # the symmetric normalisation (with improved self-loops, weight 2) is the same for every
-        # layer, so it is computed once per forward and the layers skip their own
+        # the symmetric normalisation is done once per graph by `prepare`, so the layers skip it
         self.convs = nn.ModuleList(GCNConv(a, b, normalize=False)
                                    for a, b in zip(dims[:-1], dims[1:]))
         # every vertex's final embedding is read next to its graph's current-pose embedding, so
@@ -118,12 +144,10 @@ class QNetwork(nn.Module):
                                   nn.Linear(p.hidden, 1))
 
     def forward(self, data: Data | Batch) -> torch.Tensor:
-        h = normalise_features(data.x, self.p.dist_scale, self.p.trace_scale,
-                               data.frontier_mask, getattr(data, "frontier_kind", None))
-        w = edge_weights(data.edge_weight, self.p.edge_scale)
-        ei, w = gcn_norm(data.edge_index, w, data.num_nodes, improved=True, add_self_loops=True)
+        """Q per vertex of a prepared graph or batch of them (`prepare`)."""
+        h = data.x
         for conv in self.convs:
-            h = F.relu(conv(h, ei, w))
+            h = F.relu(conv(h, data.adj_t))
         batch = getattr(data, "batch", None)
         if batch is None:
             batch = torch.zeros(len(h), dtype=torch.long)
@@ -137,7 +161,7 @@ class QNetwork(nn.Module):
 # --------------------------------------------------------------------------------------------------
 @dataclass
 class Transition:
-    state: Data
+    state: Data               # prepared graphs (`prepare`)
     action: int
     reward: float
     next_state: Data | None   # None only when terminated
@@ -253,7 +277,7 @@ class DQN:
     @torch.no_grad()
     def act(self, state: Data, eps: float, rng: np.random.Generator,
             guide: int | None = None) -> int:
-        """Epsilon-greedy over the allowed frontiers of one graph. An exploratory decision takes
+        """Epsilon-greedy over the allowed frontiers of one prepared graph. An exploratory decision takes
         `guide` (a heuristic's choice) with probability explore_guide, else a uniform frontier."""
         allowed = np.flatnonzero(state.action_mask.numpy())
         if rng.uniform() < eps:
@@ -272,7 +296,7 @@ class DQN:
         if lr is not None:
             for group in self.opt.param_groups:
                 group["lr"] = lr
-        states = Batch.from_data_list([t.state for t in batch])
+        states = batch_graphs([t.state for t in batch])
         live = [t for t in batch if t.next_state is not None]
         reward = torch.tensor([t.reward for t in batch], dtype=torch.float32)
         term = torch.tensor([float(t.terminated) for t in batch])
@@ -280,7 +304,7 @@ class DQN:
         action = torch.tensor([t.action for t in batch])
         target = reward.clone()
         if live:
-            nxt = Batch.from_data_list([t.next_state for t in live])
+            nxt = batch_graphs([t.next_state for t in live])
             idx = torch.tensor([i for i, t in enumerate(batch) if t.next_state is not None])
             with torch.no_grad():
                 target[idx] = td_targets(reward[idx], term[idx], self.q(nxt), nxt,

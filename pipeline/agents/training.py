@@ -18,7 +18,7 @@ from scipy.stats import bootstrap
 
 from pipeline.agents.baselines import NearestFrontier, RandomFrontier
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, ReplayBuffer, Transition,
-                                     greedy_actions)
+                                     greedy_actions, prepare)
 from pipeline.config import Config
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
@@ -66,7 +66,8 @@ class GreedyPolicy:
 
     @torch.no_grad()
     def choose(self, obs, env) -> int:
-        a, _ = greedy_actions(self.q(obs.graph), obs.graph)
+        g = prepare(obs.graph, self.q.p)
+        a, _ = greedy_actions(self.q(g), g)
         return int(a[0])
 
 
@@ -78,7 +79,7 @@ class _EpsilonGreedy:
     def choose(self, obs, env) -> int:
         eps = self.t.dqn.epsilon(self.t.decisions)
         guide = self.guide.choose(obs, env) if self.t.p.explore_guide > 0 else None
-        return self.t.dqn.act(obs.graph, eps, self.t.rng, guide)
+        return self.t.dqn.act(self.t.prepared(obs.graph), eps, self.t.rng, guide)
 
 
 class Trainer:
@@ -95,13 +96,23 @@ class Trainer:
         self.decisions = 0
         self.log: list[dict] = []
         self._losses: list[float] = []
+        self._prepared: dict[int, tuple] = {}   # id(graph) -> (graph, prepared), one episode
+
+    def prepared(self, graph):
+        """The network's view of a graph of this episode, computed once: a robot's decision
+        graph is the next state of its previous transition and the state of its next one."""
+        hit = self._prepared.get(id(graph))
+        if hit is None or hit[0] is not graph:
+            hit = self._prepared[id(graph)] = (graph, prepare(graph, self.dqn.q.p))
+        return hit[1]
 
     @property
     def done(self) -> bool:
         return self.decisions >= self.cfg.train.decisions
 
     def _on_transition(self, tr) -> None:
-        one = Transition(tr.state, tr.action, tr.reward * self.reward_scale, tr.next_state,
+        nxt = None if tr.next_state is None else self.prepared(tr.next_state)
+        one = Transition(self.prepared(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
                          tr.terminated, self.p.gamma)
         for t in self.nstep.push(tr.robot, one):
             self.buffer.add(t)
@@ -121,6 +132,7 @@ class Trainer:
                         on_transition=self._on_transition)
         for t in self.nstep.flush():        # truncated episodes leave tails behind
             self.buffer.add(t)
+        self._prepared.clear()
         row = {
             "episode": k, "decisions_total": self.decisions, "updates": self.dqn.updates,
             "steps": s.steps, "decisions": s.decisions, "epsilon": round(eps, 6),

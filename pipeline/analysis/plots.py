@@ -75,10 +75,11 @@ def _colour(method: str, i: int) -> str:
     return ROBOT_COLOURS[(METHOD_ORDER.index(method) if method in METHOD_ORDER else i) % 8]
 
 
-def learning_curve(log, smooth: int):
+def learning_curve(log, smooth: int, gain: dict | None = None):
     """Fig. 4: mean accumulated reward per episode against training decisions; the raw returns
     faint, their moving average bold, a band of +- one rolling standard deviation (a band across
-    training seeds when the log holds several, column `seed`)."""
+    training seeds when the log holds several, column `seed`). With `gain` (`window_gain` of a
+    single run), the first and last windows are shaded and their difference is in the title."""
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(figsize=(3.4, 2.4))
         groups = log.groupby("seed") if "seed" in log else [(0, log)]
@@ -92,6 +93,14 @@ def learning_curve(log, smooth: int):
             xm = x[w - 1:]
             ax.plot(xm, m, color="tab:blue", lw=1.2, label="moving average" if i == 0 else None)
             ax.fill_between(xm, m - sd, m + sd, color="tab:blue", alpha=0.2, lw=0)
+            if gain is not None and i == 0:
+                n = gain["n"]
+                ax.axvspan(0, x[n - 1], color="tab:orange", alpha=0.15, lw=0)
+                ax.axvspan(x[-n - 1] if len(x) > n else 0, x[-1], color="tab:green",
+                           alpha=0.15, lw=0)
+                lo, hi = gain["ci95"]
+                ax.set_title(f"first 10 % {gain['first']:.1f}, last 10 % {gain['last']:.1f}: "
+                             f"{gain['diff']:+.1f} [{lo:+.1f}, {hi:+.1f}]", fontsize=7)
         ax.set_xlabel("training decisions")
         ax.set_ylabel("mean return per episode")
         ax.legend(loc="lower right")

@@ -205,7 +205,7 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
 
     from pipeline.agents.baselines import CostUtility, NearestFrontier, RandomFrontier
     from pipeline.agents.em import EMPlanner
-    from pipeline.agents.gcn_dqn import DQN, ReplayBuffer, Transition
+    from pipeline.agents.gcn_dqn import DQN
     from pipeline.agents.training import GreedyPolicy, Trainer, dqn_params, net_params
 
     env = _bench_env(cfg, record=False)
@@ -247,22 +247,26 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
     out.append(("rebuild iSAM2 + Marginals per candidate", 1e3 * t_rebuild, "ms", "", ""))
     out.append(("rebuild / EM time", t_rebuild / t_em, "x", ">= 10", ""))
 
-    # learner: updates per second on a buffer of real transitions
-    buf = ReplayBuffer(len(states))
-    for a, b in zip(states[:-1], states[1:]):
-        buf.add(Transition(a, 0, 1.0, b, False, 0.95))
-    rng = np.random.default_rng(0)
-    batch = dqn_params(cfg).batch_size
-    t_upd = _median_time(lambda: [dqn.update(buf.sample(batch, rng)) for _ in range(20)],
-                         repeats) / 20
-    out.append((f"DQN update (batch {batch})", 1.0 / t_upd, "updates/s", "", ""))
+    # learner: data collection, then updates on the transitions it collected (whole training
+    # episodes, so the graphs have the sizes training meets)
     tr = Trainer(dataclasses.replace(cfg, train=dataclasses.replace(
         cfg.train, dqn=dataclasses.replace(cfg.train.dqn, learning_starts=10 ** 9))))
     t0 = time.perf_counter()
     for _ in range(3):
         tr.run_episode()
-    out.append(("data collection (3 training episodes)", tr.decisions / (time.perf_counter() - t0),
-                "decisions/s", "", "epsilon-greedy, no updates"))
+    t_dec = (time.perf_counter() - t0) / tr.decisions
+    out.append(("data collection (3 training episodes)", 1.0 / t_dec, "decisions/s", "",
+                "epsilon-greedy, no updates"))
+    rng = np.random.default_rng(0)
+    batch = dqn_params(cfg).batch_size
+    t_upd = _median_time(lambda: [tr.dqn.update(tr.buffer.sample(batch, rng))
+                                  for _ in range(20)], repeats) / 20
+    nodes = np.mean([t.state.num_nodes for t in tr.buffer.items])
+    out.append((f"DQN update (batch {batch})", 1.0 / t_upd, "updates/s", "",
+                f"{1e3 * t_upd:.1f} ms; graphs of {nodes:.0f} vertices"))
+    per = cfg.train.dqn.train_every
+    out.append(("update share of a training decision", t_upd / per / (t_upd / per + t_dec), "",
+                "< 0.5", f"one update per {per} decision(s)"))
     torch.set_num_threads(1)
     return out
 
