@@ -211,12 +211,10 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
     env = _bench_env(cfg, record=False)
     ready, _ = env.reset(seed=BENCH_SEED)
     nf = NearestFrontier()
-    states = []
     while env.t < 150:  # a mid-episode state: nearest-frontier goals until step 150
         goals = {}
         for r in ready:
             obs = env.observe(r)
-            states.append(obs.graph)
             goals[r] = obs.frontiers.xy[nf.choose(obs, env)]
         ready, term, trunc, _ = env.step(goals)
         if term or trunc:
