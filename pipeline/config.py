@@ -260,10 +260,15 @@ class DQNConfig:
     # Ours: 3, so the -100 of a sigma_max failure reaches the decisions that led to it in one
     # update instead of three (measured: fewer failures than one-step targets).
     n_step: int = spec(3, ge=1)
-    # Discount per decision. A decision spans ~10 steps and a robot makes ~12 per episode;
-    # 0.99 (the single-robot predecessor's value) values a failure ten decisions away at 0.9
-    # of its size (0.95: 0.6). Measured against 0.95 in README, "Training budget".
-    gamma: float = spec(0.99, ge=0.0, le=1.0)
+    # The discount, and what it discounts: "decision" (one factor per decision, however long it
+    # took) or "step" (a decision that took k simulation steps is discounted gamma^k: the
+    # semi-Markov view, in which a long trip delays every reward after it). Ours: 0.995 per
+    # step. A robot decides every ~23 steps (~13 decisions in a 300-step episode), so a decision
+    # is discounted ~0.89 and a failure 100 steps ahead weighs 0.6 of its size. Measured against
+    # 0.99 per decision (the single-robot predecessor's value: time-blind, a failure ten
+    # decisions away weighs 0.9) and 0.998 per step: README, "Training budget".
+    gamma: float = spec(0.995, ge=0.0, le=1.0)
+    discount: str = spec("step", choices=("decision", "step"))
     batch_size: int = spec(32, ge=1)
     # Ours: 50 000, more than a paper-config run collects, so nothing is forgotten; a 20 000
     # buffer filled with the late greedy policy's data and the policy drifted.

@@ -169,6 +169,10 @@ def test_select_keeps_the_best_validated_candidate(smoke_outputs):
     assert all(torch.equal(a[k], b[k]) for k in a)
     lo, hi = evidence["heldout_diff_ci95"]
     assert lo <= evidence["heldout_diff_mean"] <= hi
+    from pipeline.analysis.learning import window_gain
+    log = pd.read_csv(train / "train_log.csv")
+    assert evidence["episodes"] == len(log)
+    assert evidence["curve"] == window_gain(log["return_mean"].to_numpy())
 
 
 def test_window_gain_matches_the_normal_interval_of_a_difference_of_means():

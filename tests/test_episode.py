@@ -66,3 +66,40 @@ def test_errors_are_consistent(paper_world, paper_cfg):
     assert np.allclose(e["sigma"], e["sigma"][0])
     assert e["current_cov"].shape == (env.n, 3, 3)
     assert np.all(np.linalg.eigvalsh(e["current_cov"]) > 0)
+
+
+def test_transitions_carry_their_simulation_steps_and_discount_per_step(paper_world, paper_cfg):
+    """Each robot's transitions chain from its first decision (t = 0) to the episode's end, so
+    their steps add up to the episode length; under per-step discounting a transition of k steps
+    is discounted gamma^k and an n-step merge of them gamma^(their total steps)."""
+    import dataclasses
+
+    from pipeline.agents.baselines import RandomFrontier
+    from pipeline.agents.gcn_dqn import NStep, Transition
+    from pipeline.agents.training import dqn_params, reward_params, transition_discount
+    from pipeline.sim.rollout import run_episode
+
+    env = TeamEnv(paper_world, sim_with(paper_cfg.sim, max_steps=80, sigma_max=1e9))
+    got = []
+    s = run_episode(env, RandomFrontier(seed=3), seed=1, rp=reward_params(paper_cfg),
+                    on_transition=got.append)
+    assert s.truncated and s.steps == 80
+    per_robot = {r: [t.steps for t in got if t.robot == r] for r in range(env.n)}
+    assert all(sum(k) == 80 and min(k) >= 1 for k in per_robot.values())
+    assert max(len(k) for k in per_robot.values()) >= 2
+
+    p = dqn_params(paper_cfg)
+    assert transition_discount(dataclasses.replace(p, discount="decision", gamma=0.9), 7) == 0.9
+    step = dataclasses.replace(p, discount="step", gamma=0.99, n_step=3)
+    assert transition_discount(step, 7) == pytest.approx(0.99 ** 7)
+    k = per_robot[0][:3]
+    acc, out = NStep(3), []
+    for i, steps in enumerate(k):
+        out += acc.push(0, Transition(f"s{i}", 0, 1.0, f"s{i + 1}", False,
+                                      transition_discount(step, steps)))
+    if len(k) == 3:
+        (merged,) = out
+    else:
+        (merged,) = acc.flush()[:1]
+    assert merged.gamma == pytest.approx(0.99 ** sum(k))
+    assert merged.reward == pytest.approx(sum(0.99 ** sum(k[:i]) for i in range(len(k))))

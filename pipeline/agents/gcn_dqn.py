@@ -166,7 +166,7 @@ class Transition:
     reward: float
     next_state: Data | None   # None only when terminated
     terminated: bool
-    gamma: float              # discount over the transition (gamma per decision)
+    gamma: float              # discount over the transition
 
 
 class NStep:
@@ -191,7 +191,7 @@ class NStep:
     def push(self, robot: int, t: Transition) -> list[Transition]:
         q = self.pending.setdefault(robot, [])
         q.append(t)
-        if t.terminated or t.next_state is None:
+        if t.terminated:
             return self._drain(robot)
         if len(q) < self.n:
             return []
@@ -253,6 +253,7 @@ class DQNParams:
     lr_decay_decisions: int = 1
     explore_guide: float = 0.0      # share of exploratory decisions that follow the guide
     n_step: int = 1                 # decisions per stored transition (multi-step targets)
+    discount: str = "decision"      # gamma per "decision" or per simulation "step"
 
 
 class DQN:
@@ -277,8 +278,9 @@ class DQN:
     @torch.no_grad()
     def act(self, state: Data, eps: float, rng: np.random.Generator,
             guide: int | None = None) -> int:
-        """Epsilon-greedy over the allowed frontiers of one prepared graph. An exploratory decision takes
-        `guide` (a heuristic's choice) with probability explore_guide, else a uniform frontier."""
+        """Epsilon-greedy over the allowed frontiers of one prepared graph. An exploratory
+        decision takes `guide` (a heuristic's choice) with probability explore_guide, else a
+        uniform frontier."""
         allowed = np.flatnonzero(state.action_mask.numpy())
         if rng.uniform() < eps:
             if guide is not None and self.p.explore_guide > 0 and \

@@ -48,13 +48,19 @@ def dqn_params(cfg: Config) -> DQNParams:
                      eps_decay_decisions=int(d.eps_fraction * cfg.train.decisions),
                      double=d.double, lr_end_fraction=d.lr_end_fraction,
                      lr_decay_decisions=cfg.train.decisions, explore_guide=d.explore_guide,
-                     n_step=d.n_step)
+                     n_step=d.n_step, discount=d.discount)
 
 
 def training_world(cfg: Config, k: int, base_seed: int | None = None):
     maps = dataclasses.replace(cfg.maps, base_seed=cfg.train.map_base_seed
                                if base_seed is None else base_seed)
     return generate_map(maps, k)
+
+
+def transition_discount(p: DQNParams, steps: int) -> float:
+    """The discount of one decision's transition: gamma, or gamma^steps when gamma is per
+    simulation step."""
+    return p.gamma ** steps if p.discount == "step" else p.gamma
 
 
 class GreedyPolicy:
@@ -113,7 +119,7 @@ class Trainer:
     def _on_transition(self, tr) -> None:
         nxt = None if tr.next_state is None else self.prepared(tr.next_state)
         one = Transition(self.prepared(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
-                         tr.terminated, self.p.gamma)
+                         tr.terminated, transition_discount(self.p, tr.steps))
         for t in self.nstep.push(tr.robot, one):
             self.buffer.add(t)
         self.decisions += 1
@@ -177,12 +183,9 @@ def heldout_returns(cfg: Config, policy, n_maps: int, n_seeds: int = 1,
     return out
 
 
-def learning_evidence(cfg: Config, log: list[dict], q: torch.nn.Module) -> dict:
-    """Early vs late training returns (first and last 10 % of episodes), and the greedy policy
-    of `q` against random frontier on the held-out maps, paired by (map, seed), with a bootstrap
-    95 % interval of the mean difference that resamples maps."""
-    returns = np.array([row["return_mean"] for row in log])
-    k = max(1, len(returns) // 10)
+def learning_evidence(cfg: Config, q: torch.nn.Module) -> dict:
+    """The greedy policy of `q` against random frontier on the held-out maps, paired by
+    (map, seed), with a bootstrap 95 % interval of the mean difference that resamples maps."""
     n, seeds = cfg.train.heldout_maps, cfg.train.heldout_seeds
     greedy = heldout_returns(cfg, GreedyPolicy(q), n, seeds)
     rand = heldout_returns(cfg, RandomFrontier(seed=cfg.train.seed), n, seeds)
@@ -193,9 +196,6 @@ def learning_evidence(cfg: Config, log: list[dict], q: torch.nn.Module) -> dict:
                        rng=np.random.default_rng(0)).confidence_interval
         lo, hi = float(ci.low), float(ci.high)
     return {
-        "episodes": len(log), "decisions": int(log[-1]["decisions_total"]) if log else 0,
-        "return_first_10pct": float(returns[:k].mean()),
-        "return_last_10pct": float(returns[-k:].mean()),
         "heldout_maps": n, "heldout_seeds": seeds,
         "heldout_greedy_mean": float(greedy.mean()), "heldout_random_mean": float(rand.mean()),
         "heldout_diff_mean": float(diff.mean()), "heldout_diff_ci95": [lo, hi],

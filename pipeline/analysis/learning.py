@@ -26,3 +26,11 @@ def window_gain(returns: np.ndarray, fraction: float = 0.1, seed: int = 0,
         lo, hi = float(ci.low), float(ci.high)
     return {"first": float(first.mean()), "last": float(last.mean()), "diff": diff,
             "ci95": [lo, hi], "n": n}
+
+
+def curve_evidence(log: list[dict]) -> dict:
+    """{episodes, decisions, curve}: the size of a training log (rows of `train_log.csv`) and the
+    `window_gain` of its mean returns (None below two episodes)."""
+    returns = np.array([row["return_mean"] for row in log], float)
+    return {"episodes": len(log), "decisions": int(log[-1]["decisions_total"]) if log else 0,
+            "curve": window_gain(returns) if len(returns) >= 2 else None}

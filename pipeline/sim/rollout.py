@@ -26,6 +26,7 @@ class RobotTransition:
     reward: float
     next_state: object      # the graph of its next decision; None when terminated
     terminated: bool
+    steps: int = 1          # simulation steps from this decision to the next (or the end)
 
 
 @dataclass
@@ -72,18 +73,19 @@ def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
         policy.reset(env)
     n = env.n
     returns = np.zeros(n)
-    pending: dict[int, tuple] = {}   # robot -> (graph, action, d, s, sigma) at its decision
+    pending: dict[int, tuple] = {}   # robot -> (graph, action, d, s, sigma, t) at its decision
     records: list[dict] = []
     decisions = 0
 
     def close(r: int, next_state, terminated: bool) -> None:
-        state, action, d0, s0, sig0 = pending.pop(r)
+        state, action, d0, s0, sig0, t0 = pending.pop(r)
         sig = float(env.last_errors["sigma"][r])
         rew = reward(rp, d0, float(env.distance[r]), s0, env.explored_area(r), sig0, sig,
                      env.maps[r].exploration_ratio())
         returns[r] += rew
         if on_transition is not None:
-            on_transition(RobotTransition(r, state, action, rew, next_state, terminated))
+            on_transition(RobotTransition(r, state, action, rew, next_state, terminated,
+                                          steps=env.t - t0))
 
     while True:
         goals = {}
@@ -98,7 +100,7 @@ def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
                 raise ValueError(f"policy chose frontier {action} of {len(obs.frontiers)}")
             goals[r] = obs.frontiers.xy[action]
             pending[r] = (obs.graph, action, float(env.distance[r]), env.explored_area(r),
-                          float(env.last_errors["sigma"][r]))
+                          float(env.last_errors["sigma"][r]), env.t)
             if keep_records:
                 records.append(_decision_record(env, r, obs, action, seconds, decisions))
             decisions += 1

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from pipeline.agents.gcn_dqn import QNetwork
 from pipeline.agents.training import (GreedyPolicy, heldout_returns, learning_evidence,
                                       net_params)
+from pipeline.analysis.learning import curve_evidence
 from pipeline.cache import Stage
 from pipeline.config import Config
 
@@ -55,11 +56,12 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     chosen = dict(candidates(train_dir))[best["candidate"]]
     shutil.copyfile(chosen, out / "policy.pt")
     log = pd.read_csv(train_dir / "train_log.csv").to_dict("records")
-    evidence = learning_evidence(cfg, log, _q(cfg, chosen))
+    evidence = {**curve_evidence(log), **learning_evidence(cfg, _q(cfg, chosen))}
     evidence["selected"] = str(best["candidate"])
     evidence["selected_validation_return"] = float(best["validation_return"])
     (out / "heldout.json").write_text(json.dumps(evidence, indent=2) + "\n")
 
 
 STAGE = Stage(name="select", area="results", sections=("maps", "sim", "train", "select"),
-              inputs=("train",), code=("stages/select.py", "agents", "sim", "mapping"), run=run)
+              inputs=("train",), code=("stages/select.py", "agents", "sim", "mapping",
+                                               "analysis/learning.py"), run=run)

@@ -3,8 +3,9 @@
 Writes `policy.pt` (final weights), `snapshots/policy_<episode>.pt` (every
 train.snapshot_every episodes), `train_log.csv` (one row per episode: global decision count,
 episode, return per robot and mean, length, epsilon, loss, final eta and sigma, distance, why it
-ended) and `heldout.json` (greedy vs random-frontier returns on held-out training-distribution
-maps, with a bootstrap 95 % interval of the difference).
+ended) and `heldout.json` (the curve's first-against-last 10 % gain, and greedy vs
+random-frontier returns on held-out training-distribution maps, each with a bootstrap 95 %
+interval of the difference).
 
 Resumable: every train.checkpoint_every episodes the whole trainer state goes to
 `results/train/.work-<key>/checkpoint.pt`; a run started again with the same key continues from
@@ -13,6 +14,7 @@ there and ends with the same weights as an uninterrupted run.
 
 import json
 import os
+import warnings
 from pathlib import Path
 
 import pandas as pd
@@ -20,6 +22,7 @@ import torch
 from tqdm import tqdm
 
 from pipeline.agents.training import Trainer, learning_evidence
+from pipeline.analysis.learning import curve_evidence
 from pipeline.cache import Stage
 from pipeline.config import Config
 
@@ -40,7 +43,9 @@ def train(cfg: Config, work: Path, stop_after_episodes: int | None = None,
     trainer = Trainer(cfg)
     ckpt = work / CHECKPOINT
     if ckpt.is_file():
-        trainer.load_state_dict(torch.load(ckpt, weights_only=False))
+        with warnings.catch_warnings():  # the replay's CSR adjacencies: torch's beta note
+            warnings.simplefilter("ignore", UserWarning)
+            trainer.load_state_dict(torch.load(ckpt, weights_only=False))
     bar = tqdm(total=cfg.train.decisions, initial=min(trainer.decisions, cfg.train.decisions),
                desc="train", unit="dec", disable=not progress, smoothing=0.05)
     ran = 0
@@ -74,10 +79,12 @@ def run(cfg: Config, inputs: dict, out: Path, work: Path) -> None:
 
 
 def evidence(cfg: Config, trainer: Trainer) -> dict:
-    """The learning evidence of the final weights (see `learning_evidence`)."""
-    return {**learning_evidence(cfg, trainer.log, trainer.dqn.q),
+    """The learning evidence of the final weights: the curve's early-against-late gain and the
+    held-out comparison with random frontier (`learning_evidence`)."""
+    return {**curve_evidence(trainer.log), **learning_evidence(cfg, trainer.dqn.q),
             "updates": trainer.dqn.updates}
 
 
 STAGE = Stage(name="train", area="results", sections=("maps", "sim", "train"), inputs=(),
-              code=("stages/train.py", "agents", "sim", "mapping"), run=run, resumable=True)
+              code=("stages/train.py", "agents", "sim", "mapping", "analysis/learning.py"),
+              run=run, resumable=True)
