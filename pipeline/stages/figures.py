@@ -10,6 +10,7 @@ Episodes are replayed deterministically from their evaluation task to draw the m
 to paper_figs/<config>/.
 """
 
+import json
 import warnings
 from pathlib import Path
 
@@ -18,7 +19,6 @@ import pandas as pd
 
 from pipeline.agents.training import net_params, reward_params
 from pipeline.analysis import plots
-from pipeline.analysis.learning import window_gain
 from pipeline.cache import Stage
 from pipeline.config import Config
 from pipeline.evaluation import grid, replay
@@ -72,7 +72,8 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
         _save(plots.virtual_map_figure(snap.vm, snap.landmarks, snap.trajectories, snap.pose,
                                        snap.goal, title=f"virtual map, step {snap.step}"),
               out, "fig3_virtual_map", dpi)
-        gain = window_gain(log["return_mean"].to_numpy()) if len(log) >= 2 else None
+        # the curve's first/last windows as the train stage's evidence states them
+        gain = json.loads((Path(inputs["train"]) / "heldout.json").read_text())["curve"]
         _save(plots.learning_curve(log, cfg.figures.smooth, gain), out, "fig4_learning_curve",
               dpi)
         base_ids = episodes[(episodes["team_size"] == cfg.sim.team_size) &
@@ -111,8 +112,7 @@ def _extra_sets(cfg: Config) -> list[str]:
 STAGE = Stage(name="figures", area="results", sections=("figures", "sim", "evaluate",
                                                         "train.reward", "train.net"),
               inputs=("maps", "train", "select", "tables"),
-              code=("stages/figures.py", "analysis/plots.py", "analysis/style.py",
-                    "analysis/learning.py", "evaluation.py",
+              code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py",
                     "methods.py", "agents", "sim", "mapping"),
               run=run, exclude=("evaluate.executor", "evaluate.workers", "evaluate.scheduler"),
               publish="paper_figs")
