@@ -21,13 +21,14 @@ import torch
 
 from pipeline import methods
 from pipeline.agents.gcn_dqn import NetParams, QNetwork
-from pipeline.config import CommSetting, Config, SimConfig
+from pipeline.config import CommSetting, Config, NoiseSetting, SimConfig
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
 from pipeline.sim.rollout import run_episode
 from pipeline.sim.world import MapSpec
 
 PERFECT = CommSetting("perfect", 0.0, 0.0, 0)
+PAPER_NOISE = "paper"   # the sim section's own noise
 NO_COMM = CommSetting("none", 0.0, 1.0, 0)
 
 
@@ -40,11 +41,22 @@ class EvalTask:
     episode_seed: int
     team_size: int
     comm: CommSetting
+    noise: NoiseSetting | None     # None: the sim section's own noise ("paper")
     world: MapSpec
     sim: SimConfig
     reward: RewardParams
     net: NetParams
     weights: bytes | None          # the learned policy's state_dict, serialised
+
+    @property
+    def noise_name(self) -> str:
+        return PAPER_NOISE if self.noise is None else self.noise.name
+
+    @property
+    def episode_id(self) -> str:
+        """The episode's id in episodes.csv and decisions.csv."""
+        return (f"{self.method}|{self.map_set}|{self.map_index}|{self.seed_index}|"
+                f"{self.team_size}|{self.comm.name}|{self.noise_name}")
 
 
 def episode_seed(base_seed: int, map_set: str, map_index: int, seed_index: int) -> int:
@@ -53,16 +65,18 @@ def episode_seed(base_seed: int, map_set: str, map_index: int, seed_index: int) 
                .generate_state(1, np.uint32)[0])
 
 
-def cells(cfg: Config) -> list[tuple[str, int, str, str]]:
-    """(method, team size, comm name, map set) of the grid's cells, base cell first."""
+def cells(cfg: Config) -> list[tuple[str, int, str, str, str]]:
+    """(method, team size, comm name, map set, noise name) of the grid's cells, base cell
+    first."""
     ev = cfg.evaluate
-    out = [(m, cfg.sim.team_size, "perfect", "main") for m in ev.methods]
+    out = [(m, cfg.sim.team_size, "perfect", "main", PAPER_NOISE) for m in ev.methods]
     for sw in ev.sweeps:
-        for ms in sw.map_sets:
-            for c in sw.comms:
-                for n in sw.team_sizes:
-                    for m in sw.methods:
-                        out.append((m, n, c, ms))
+        for nz in sw.noises:
+            for ms in sw.map_sets:
+                for c in sw.comms:
+                    for n in sw.team_sizes:
+                        for m in sw.methods:
+                            out.append((m, n, c, ms, nz))
     seen, unique = set(), []
     for c in out:
         if c not in seen:
@@ -74,8 +88,9 @@ def cells(cfg: Config) -> list[tuple[str, int, str, str]]:
 def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: bytes | None,
          rp: RewardParams, net: NetParams) -> list[EvalTask]:
     comms = {"perfect": PERFECT, **{c.name: c for c in cfg.evaluate.comm_settings}}
+    noises = {PAPER_NOISE: None, **{nz.name: nz for nz in cfg.evaluate.noise_settings}}
     tasks = []
-    for method, n, comm, ms in cells(cfg):
+    for method, n, comm, ms, nz in cells(cfg):
         for world in map_sets[ms]:
             for s in range(cfg.evaluate.seeds):
                 tasks.append(EvalTask(
@@ -83,7 +98,7 @@ def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: bytes | None,
                     episode_seed=episode_seed(cfg.evaluate.base_seed, ms, world.index, s),
                     team_size=n,
                     comm=NO_COMM if method in methods.NO_COMMUNICATION else comms[comm],
-                    world=world, sim=cfg.sim, reward=rp, net=net,
+                    noise=noises[nz], world=world, sim=cfg.sim, reward=rp, net=net,
                     weights=weights if methods.is_learned(method) else None))
     return tasks
 
@@ -104,19 +119,21 @@ def make_policy(task: EvalTask):
 
 
 def _sim_for(task: EvalTask) -> SimConfig:
-    c = task.comm
-    return dataclasses.replace(task.sim, team_size=task.team_size, comms=dataclasses.replace(
+    c, nz = task.comm, task.noise
+    sim = dataclasses.replace(task.sim, team_size=task.team_size, comms=dataclasses.replace(
         task.sim.comms, range=c.range, drop=c.drop, delay=c.delay))
+    if nz is not None:
+        sim = dataclasses.replace(sim, noise=dataclasses.replace(
+            sim.noise, per_bound=nz.per_bound, clip=nz.clip, translation=nz.translation))
+    return sim
 
 
 def run_task(task: EvalTask, policy_factory=make_policy) -> tuple[dict, list[dict]]:
     """One evaluation episode: (its row for episodes.csv, its rows for decisions.csv)."""
     row = {"method": task.method, "map_set": task.map_set, "map": task.map_index,
            "seed": task.seed_index, "episode_seed": task.episode_seed,
-           "team_size": task.team_size, "comm": task.comm.name}
-    eid = (f"{task.method}|{task.map_set}|{task.map_index}|{task.seed_index}|"
-           f"{task.team_size}|{task.comm.name}")
-    row["episode_id"] = eid
+           "team_size": task.team_size, "comm": task.comm.name, "noise": task.noise_name}
+    eid = row["episode_id"] = task.episode_id
     try:
         torch.set_num_threads(1)
         policy = policy_factory(task)
@@ -133,7 +150,7 @@ def run_task(task: EvalTask, policy_factory=make_policy) -> tuple[dict, list[dic
         "exploration_ratio": s.eta, "rmse_pose": s.rmse_pose, "rmse_landmark": s.rmse_landmark,
         "sigma_max_robot": float(s.sigma.max()), "distance_total": float(s.distance.sum()),
         "distance_max": float(s.distance.max()), "steps": s.steps, "decisions": s.decisions,
-        "success": bool(s.eta >= task.reward.eta_min), "why": s.why, "failed": False,
+        "success": s.why == "explored", "why": s.why, "failed": False,
         "return_mean": float(s.returns.mean()),
         "decision_ms": float(np.mean(dec_ms)) if dec_ms else float("nan"),
     })

@@ -16,6 +16,12 @@ def paper_world(paper_cfg):
     return generate_map(paper_cfg.maps, 0)
 
 
+def noise_with(**kw):
+    """The paper config's noise model with fields of `pipeline.noise.NoiseModel` replaced."""
+    from pipeline.sim.episode import noise_model
+    return dataclasses.replace(noise_model(load_config("paper").sim), **kw)
+
+
 def sim_with(sim, **episode):
     """A SimConfig with episode fields replaced (e.g. sigma_max=1e9 to run to the step limit)."""
     return dataclasses.replace(sim, episode=dataclasses.replace(sim.episode, **episode))

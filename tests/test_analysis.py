@@ -21,11 +21,12 @@ def _episodes():
         for m, seeds in enumerate(per_map):
             for s, v in enumerate(seeds):
                 rows.append({"method": method, "team_size": 3, "comm": "perfect",
-                             "map_set": "main", "map": m, "seed": s, "exploration_ratio": v,
+                             "noise": "paper", "map_set": "main", "map": m, "seed": s, "exploration_ratio": v,
                              "rmse_pose": 1 - v, "rmse_landmark": 0.1, "distance_total": 100.0,
                              "distance_max": 40.0, "success": v >= 0.85, "failed": False,
                              "decision_ms": 1.0})
-    rows.append({"method": "b", "team_size": 3, "comm": "perfect", "map_set": "main", "map": 2,
+    rows.append({"method": "b", "team_size": 3, "comm": "perfect", "noise": "paper",
+                 "map_set": "main", "map": 2,
                  "seed": 2, "success": False, "failed": True, "why": "error: boom"})
     return pd.DataFrame(rows)
 

@@ -48,9 +48,9 @@ def test_paired_methods_see_the_same_start_and_noise(tasks):
         ready, _ = env.reset(seed=task.episode_seed)
         orig = env.slam.add_odometry
 
-        def spy(r, z, orig=orig, env=env, seen=seen):
+        def spy(r, z, d, orig=orig, env=env, seen=seen):
             seen.append(z.copy())
-            orig(r, z)
+            orig(r, z, d)
 
         env.slam.add_odometry = spy
         start = env.slam.current.copy()
@@ -71,7 +71,7 @@ def test_paired_methods_see_the_same_start_and_noise(tasks):
 
 def _obs(env, xy, kind, owner, pose_cov=None):
     fr = Frontiers(xy=np.asarray(xy, float), kind=np.asarray(kind), owner=np.asarray(owner),
-                   cov=np.tile(np.eye(2), (len(xy), 1, 1)))
+                   cov=np.tile(np.eye(2), (len(xy), 1, 1)), allowed=np.ones(len(xy), bool))
     o = env.observe(0)
     return Observation(robot=0, graph=o.graph, frontiers=fr, pose=env.slam.current[0].copy(),
                        pose_cov=env.slam.current_cov[0] if pose_cov is None else pose_cov,

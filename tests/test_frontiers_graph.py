@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.agents.baselines import nearest_exploration
 from pipeline.analysis.plots import virtual_map_figure
 from pipeline.mapping.frontiers import EXPLORATION, RENDEZVOUS, REVISIT
 from pipeline.mapping.graph import (EDGE_EXPLORE, EDGE_POSE_LANDMARK, EDGE_POSE_POSE,
@@ -11,12 +12,6 @@ from pipeline.mapping.graph import (EDGE_EXPLORE, EDGE_POSE_LANDMARK, EDGE_POSE_
                                     TYPE_OTHER)
 from pipeline.sim.episode import TeamEnv
 from tests.conftest import sim_with
-
-
-def nearest_exploration(obs):
-    ex = obs.frontiers.kind == EXPLORATION
-    xy = obs.frontiers.xy[ex] if ex.any() else obs.frontiers.xy
-    return xy[np.argmin(np.linalg.norm(xy - obs.pose[:2], axis=1))]
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +24,9 @@ def nf_run(paper_world, paper_cfg):
         goals = {}
         for r in ready:
             obs = env.observe(r)
+            obs.landmarks_then = env.landmark_xy[np.isfinite(env.landmark_xy[:, 0])].copy()
             observations.append(obs)
-            goals[r] = nearest_exploration(obs)
+            goals[r] = obs.frontiers.xy[nearest_exploration(obs.frontiers, obs.pose)]
         ready, term, trunc, info = env.step(goals)
         etas.append(env.exploration_ratio())
         if term or trunc:
@@ -53,7 +49,6 @@ def test_eta_monotone_non_decreasing(nf_run):
 def test_frontier_invariants(nf_run, paper_world, paper_cfg):
     env, observations, _ = nf_run
     band, f = paper_world.boundary_band, paper_cfg.sim.frontiers
-    lm_true = paper_world.landmarks
     seen_kinds = set()
     for obs in observations:
         fr = obs.frontiers
@@ -61,9 +56,10 @@ def test_frontier_invariants(nf_run, paper_world, paper_cfg):
         assert set(np.unique(fr.kind)) <= {EXPLORATION, REVISIT, RENDEZVOUS}
         seen_kinds |= set(np.unique(fr.kind).tolist())
         assert np.all((fr.xy >= band) & (fr.xy <= paper_world.size - band))
-        # clear of obstacles (estimated landmarks are within a metre of the truth here)
-        d = np.linalg.norm(fr.xy[:, None] - lm_true[None], axis=-1).min(axis=1)
-        assert np.all(d > paper_world.landmark_radius)
+        # clear of the obstacles as estimated when the robot decided
+        if len(obs.landmarks_then):
+            d = np.linalg.norm(fr.xy[:, None] - obs.landmarks_then[None], axis=-1).min(axis=1)
+            assert np.all(d >= paper_world.landmark_radius + f.clearance - 1e-9)
         assert np.all(np.linalg.norm(fr.xy - obs.pose[:2], axis=1) >= f.min_distance - 1e-9)
         assert (fr.kind == EXPLORATION).sum() <= f.max_exploration
         assert (fr.kind == REVISIT).sum() <= f.max_revisit

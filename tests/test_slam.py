@@ -5,17 +5,17 @@ import numpy as np
 import pytest
 
 from pipeline.mapping.slam import SlamParams, TeamSlam, landmark_key, pose_key
-from pipeline.sim.robot import NoiseSigmas, compose, move, odometry
-from tests.conftest import sim_with
+from pipeline.sim.robot import compose, move, odometry
+from tests.conftest import noise_with, sim_with
 
-SIG = NoiseSigmas(0.05, np.deg2rad(0.5), 0.002, np.deg2rad(0.5), 0.1, 0.004)
+SIG = noise_with()
 PARAMS = SlamParams(1e-4, 1e-6, 0.01, 1, "CHOLESKY")
 
 
-def _propagated_covariance(turns, sig):
+def _propagated_covariance(turns, sigmas):
     """Linear propagation of dead-reckoning covariance, written independently of gtsam:
-    x_k = x_{k-1} (+) z_k with z_k = u_k + n_k, n_k ~ N(0, Q) in the body frame."""
-    Q = np.diag([sig.odom_xy ** 2, sig.odom_xy ** 2, sig.odom_theta ** 2])
+    x_k = x_{k-1} (+) z_k with z_k = u_k + n_k, n_k ~ N(0, Q) in the body frame, Q having the
+    (along, lateral, theta) `sigmas` with respect to the step's new heading."""
     P = np.zeros((3, 3))
     x = np.zeros(3)
     for turn in turns:
@@ -24,6 +24,9 @@ def _propagated_covariance(turns, sig):
         c, s = np.cos(x[2]), np.sin(x[2])
         F = np.array([[1, 0, -s * u[0] - c * u[1]], [0, 1, c * u[0] - s * u[1]], [0, 0, 1]])
         G = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        ct, st = np.cos(turn), np.sin(turn)
+        Rt = np.array([[ct, -st, 0], [st, ct, 0], [0, 0, 1]])
+        Q = Rt @ np.diag(np.asarray(sigmas) ** 2) @ Rt.T
         P = F @ P @ F.T + G @ Q @ G.T
         x = new
     return P
@@ -41,13 +44,14 @@ def test_odometry_drift_matches_the_noise_model():
         truth, est = np.zeros(3), np.zeros(3)
         for turn in turns:
             new = move(truth, turn, 1.0)
-            est = compose(est, odometry(truth, new, SIG, rng))
+            est = compose(est, odometry(truth, new, 1.0, SIG, rng))
             truth = new
         e = est - truth
         e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
         errs.append(e)
     emp = np.cov(np.array(errs).T)
-    pred = _propagated_covariance(turns, SIG)
+    # what is drawn: no lateral noise (the factor's floor is not in the world)
+    pred = _propagated_covariance(turns, SIG.odometry_sigmas(1.0) * [1, 0, 1])
     np.testing.assert_allclose(np.diag(emp), np.diag(pred), rtol=0.2)
     assert len(turns) == N
 
@@ -61,14 +65,15 @@ def test_slam_odometry_covariance_equals_propagation():
     rng = np.random.default_rng(0)
     for turn in turns:
         new = move(truth, turn, 1.0)
-        slam.add_odometry(0, odometry(truth, new, SIG, rng))
+        slam.add_odometry(0, odometry(truth, new, 1.0, SIG, rng), 1.0)
         slam.update()
         truth = new
     # the SLAM covariance is in the pose's body frame (gtsam convention); rotate to world
     th = slam.current[0, 2]
     R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
     world_cov = R @ slam.current_cov[0] @ R.T
-    np.testing.assert_allclose(world_cov, _propagated_covariance(turns, SIG), rtol=0.02,
+    np.testing.assert_allclose(world_cov, _propagated_covariance(turns, SIG.odometry_sigmas(1.0)),
+                               rtol=0.02,
                                atol=1e-6)
 
 
@@ -125,7 +130,7 @@ def _chain(n_robots=1):
 def _drive(slam, robot, n, truth, rng):
     for _ in range(n):
         new = move(truth, 0.0, 1.0)
-        slam.add_odometry(robot, odometry(truth, new, SIG, rng))
+        slam.add_odometry(robot, odometry(truth, new, 1.0, SIG, rng), 1.0)
         truth = new
     return truth
 
@@ -155,8 +160,8 @@ def test_rendezvous_factor_reduces_uncertainty():
         t0, t1 = np.zeros(3), np.array([0.0, 3.0, 0.0])
         for _ in range(15):
             n0, n1 = move(t0, 0.0, 1.0), move(t1, 0.0, 1.0)
-            slam.add_odometry(0, odometry(t0, n0, SIG, rng))
-            slam.add_odometry(1, odometry(t1, n1, SIG, rng))
+            slam.add_odometry(0, odometry(t0, n0, 1.0, SIG, rng), 1.0)
+            slam.add_odometry(1, odometry(t1, n1, 1.0, SIG, rng), 1.0)
             t0, t1 = n0, n1
         slam.update()
         before = np.trace(slam.current_cov[1])
@@ -184,12 +189,12 @@ def test_revisiting_a_landmark_after_a_loop_reduces_pose_covariance():
     for side in range(4):
         for _ in range(12):
             new = move(truth, 0.0, 1.0)
-            slam.add_odometry(0, odometry(truth, new, SIG, rng))
+            slam.add_odometry(0, odometry(truth, new, 1.0, SIG, rng), 1.0)
             truth = new
             slam.update()
         for _ in range(6):  # turn 90 degrees in place, 15 degrees a step
             new = move(truth, np.deg2rad(15.0), 0.0)
-            slam.add_odometry(0, odometry(truth, new, SIG, rng))
+            slam.add_odometry(0, odometry(truth, new, 0.0, SIG, rng), 0.0)
             truth = new
             slam.update()
     before = np.trace(slam.current_cov[0])

@@ -1,5 +1,6 @@
 """Baseline policies with the learned policy's interface: `choose(obs, env) -> frontier index`.
 
+Every policy chooses among the frontiers the action mask allows (`obs.frontiers.allowed`).
 Random draws come from a generator seeded per episode from (policy seed, episode seed), so a
 method's choices on a given (map, seed) are reproducible and independent of what ran before.
 """
@@ -20,20 +21,31 @@ class RandomFrontier:
         self.rng = np.random.default_rng([self.seed, env.seed])
 
     def choose(self, obs, env) -> int:
-        allowed = np.flatnonzero(obs.graph.action_mask.numpy())
+        allowed = np.flatnonzero(obs.frontiers.allowed)
         return int(allowed[self.rng.integers(len(allowed))])
 
 
+def preferred_exploration(frontiers, score: np.ndarray) -> int:
+    """The allowed frontier of lowest `score`, exploration frontiers first: the allowed frontier
+    of any type when no exploration frontier is allowed."""
+    ok = frontiers.allowed & (frontiers.kind == EXPLORATION)
+    if not ok.any():
+        ok = frontiers.allowed
+    return int(np.argmin(np.where(ok, score, np.inf)))
+
+
+def nearest_exploration(frontiers, xy: np.ndarray) -> int:
+    """Index of the nearest allowed exploration frontier (Euclidean, from `xy`)."""
+    return preferred_exploration(frontiers, np.linalg.norm(frontiers.xy - xy[:2], axis=1))
+
+
 class NearestFrontier:
-    """The nearest exploration frontier (Euclidean path length from the estimated pose), or the
-    nearest frontier of any type when there is no exploration frontier."""
+    """The nearest allowed exploration frontier (Euclidean path length from the estimated pose),
+    or the nearest allowed frontier of any type when there is no exploration frontier."""
     name = "nearest"
 
     def choose(self, obs, env) -> int:
-        fr = obs.frontiers
-        d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
-        d = np.where(fr.kind == EXPLORATION, d, d + 1e6) if (fr.kind == EXPLORATION).any() else d
-        return int(np.argmin(d))
+        return nearest_exploration(obs.frontiers, obs.pose)
 
 
 def _teammate_goals(env, r: int) -> np.ndarray:
@@ -63,6 +75,4 @@ class CostUtility:
         d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
         score = self.w_d * d + self.w_t * task_penalty(fr.xy, _teammate_goals(env, obs.robot),
                                                        self.radius)
-        if (fr.kind == EXPLORATION).any():
-            score = np.where(fr.kind == EXPLORATION, score, np.inf)
-        return int(np.argmin(score))
+        return preferred_exploration(fr, score)

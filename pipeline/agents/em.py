@@ -94,20 +94,18 @@ class EMPlanner:
         step = env.cfg.motion.step_length
         n = np.ceil(dist / step)
         P0 = body_to_world(obs.pose_cov, pose[2])
-        P = propagate_straight(P0, heading, n, env.sig.odom_xy * np.sqrt(step),
-                               env.sig.odom_theta)
+        q = env.sig.odometry_sigmas(step)
+        P = propagate_straight(P0, heading, n, q[0], q[2])
         arrive = np.column_stack([fr.xy, heading])
         local = env.local_map(obs.robot)
         ids = np.flatnonzero(local.landmarks & np.isfinite(env.landmark_xy[:, 0]))
         lm_cov = env.covariances([landmark_key(j) for j in ids.tolist()]) if len(ids) \
             else np.empty((0, 2, 2))
         P = landmark_correction(P, arrive, env.landmark_xy[ids], lm_cov,
-                                env.cfg.sonar.max_range, env.sig.sonar_bearing,
-                                env.sig.sonar_range)
-        gain = predicted_map_gain(env.maps[obs.robot], arrive, P, env.sig.sonar_bearing,
-                                  env.sig.sonar_range)
+                                env.cfg.sonar.max_range, *env.sig.bearing_range_sigmas())
+        gain = predicted_map_gain(env.maps[obs.robot], arrive, P, *env.sig.bearing_range_sigmas())
         return gain + self.w_d * dist + self.w_t * task_penalty(
             fr.xy, _teammate_goals(env, obs.robot), self.radius)
 
     def choose(self, obs, env) -> int:
-        return int(np.argmin(self.scores(obs, env)))
+        return int(np.argmin(np.where(obs.frontiers.allowed, self.scores(obs, env), np.inf)))

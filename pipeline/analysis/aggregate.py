@@ -14,7 +14,7 @@ METRICS = ("exploration_ratio", "rmse_pose", "rmse_landmark", "distance_total", 
 HIGHER_IS_BETTER = {"exploration_ratio": True, "success_rate": True, "rmse_pose": False,
                     "rmse_landmark": False, "distance_total": False, "distance_max": False,
                     "decision_ms": False}
-CELL = ["method", "team_size", "comm", "map_set"]
+CELL = ["method", "team_size", "comm", "map_set", "noise"]
 # The base cell's communication: perfect, or none for the methods that run without it.
 BASE_COMMS = ("perfect", "none")
 
@@ -75,7 +75,7 @@ def _metric_values(group: pd.DataFrame, metric: str) -> np.ndarray:
 
 
 def summarise(episodes: pd.DataFrame, seed: int = 0, n_resamples: int = 2000) -> pd.DataFrame:
-    """One row per cell (method x team size x comm x map set) and metric."""
+    """One row per cell (method x team size x comm x map set x noise) and metric."""
     rng = np.random.default_rng(seed)
     rows = []
     for key, g in episodes.groupby(CELL, sort=True):
@@ -95,7 +95,7 @@ def improvement_table(episodes: pd.DataFrame, learner: str = "learned",
                       metrics=("exploration_ratio", "rmse_pose")) -> pd.DataFrame:
     """P(learned improves on each baseline) per cell the learner ran in."""
     rows = []
-    for key, g in episodes.groupby(["team_size", "comm", "map_set"], sort=True):
+    for key, g in episodes.groupby(["team_size", "comm", "map_set", "noise"], sort=True):
         x = g[g["method"] == learner]
         if x.empty:
             continue
@@ -103,7 +103,7 @@ def improvement_table(episodes: pd.DataFrame, learner: str = "learned",
             y = g[g["method"] == other]
             for metric in metrics:
                 rows.append({"team_size": key[0], "comm": key[1], "map_set": key[2],
-                             "baseline": other, "metric": metric,
+                             "noise": key[3], "baseline": other, "metric": metric,
                              "p_improvement": probability_of_improvement(
                                  x, y, metric, HIGHER_IS_BETTER[metric])})
     return pd.DataFrame(rows)
@@ -112,7 +112,7 @@ def improvement_table(episodes: pd.DataFrame, learner: str = "learned",
 def metrics_json(summary: pd.DataFrame, team_size: int) -> dict:
     """The flat metrics of the base cell: {"<method>/<metric>": mean, ..._lo, ..._hi}."""
     base = summary[(summary["team_size"] == team_size) & summary["comm"].isin(BASE_COMMS) &
-                   (summary["map_set"] == "main")]
+                   (summary["map_set"] == "main") & (summary["noise"] == "paper")]
     out = {}
     for _, r in base.iterrows():
         k = f"{r['method']}/{r['metric']}"

@@ -184,3 +184,30 @@ def metric_by(summary, by: str, metric: str, label: str, xlabel: str):
             ax.legend()
         fig.tight_layout()
     return fig
+
+
+def noise_sweep(summary, level: dict[str, float]):
+    """Success rate and pose RMSE (mean and 95 % interval) against the noise level: the gyro's
+    sigma per step of each named noise setting (`level`: name -> degrees), per method."""
+    metrics = (("success_rate", "success rate"), ("rmse_pose", "pose RMSE (m)"))
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, 2, figsize=(6.8, 2.4))
+        for ax, (metric, label) in zip(axes, metrics):
+            s = summary[summary["metric"] == metric]
+            for i, m in enumerate(_methods(s["method"])):
+                d = s[s["method"] == m].assign(x=lambda t: t["noise"].map(level)).sort_values("x")
+                if len(d) < 2:
+                    continue
+                c = _colour(m, i)
+                ax.errorbar(d["x"], d["mean"], yerr=np.nan_to_num(np.abs(np.vstack([
+                    d["mean"] - d["ci_lo"], d["ci_hi"] - d["mean"]]).astype(float))), color=c,
+                    marker="o", ms=3, lw=1.0, capsize=2, label=m)
+            names = sorted(level, key=level.get)
+            ax.set_xticks([level[n] for n in names])
+            ax.set_xticklabels([f"{level[n]:.2f}\n{n}" for n in names])
+            ax.set_xlabel("gyro sigma per step (deg)")
+            ax.set_ylabel(label)
+        if axes[0].get_legend_handles_labels()[0]:
+            axes[0].legend()
+        fig.tight_layout()
+    return fig

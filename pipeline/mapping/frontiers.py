@@ -8,6 +8,11 @@
 None lies in the boundary band, within `clearance` of a known landmark's surface, or nearer than
 `min_distance` to the robot. Each carries its type, what it belongs to (block, landmark id or
 teammate id) and the covariance of the nearest virtual-map cell.
+
+The action mask (the paper's binary vector over frontiers, `Frontiers.allowed`) forbids an
+exploration frontier within `claim_radius` of a teammate's current goal, as far as the robot
+knows it: a teammate is already on its way to explore there (the rendezvous frontier still offers
+the spot when meeting is the point). When that would forbid everything, everything is allowed.
 """
 
 from dataclasses import dataclass
@@ -30,6 +35,7 @@ class FrontierParams:
     max_exploration: int
     revisit_distance: float
     max_revisit: int
+    claim_radius: float
 
 
 @dataclass
@@ -38,6 +44,7 @@ class Frontiers:
     kind: np.ndarray    # (F,) EXPLORATION / REVISIT / RENDEZVOUS
     owner: np.ndarray   # (F,) block index, landmark id or teammate id
     cov: np.ndarray     # (F, 2, 2) covariance of the nearest virtual-map cell
+    allowed: np.ndarray  # (F,) bool, the action mask
 
     def __len__(self) -> int:
         return len(self.xy)
@@ -142,4 +149,17 @@ def find_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmark_ids: np.ndarra
         cand = cand[ok] if ok.any() else cand
         xy = cand[[np.argmin(np.linalg.norm(cand - robot_xy, axis=1))]]
         kind, owner = np.array([EXPLORATION]), np.array([-1])
-    return Frontiers(xy=xy, kind=kind, owner=owner, cov=vm.covariances(vm.cell_of(xy)))
+    return Frontiers(xy=xy, kind=kind, owner=owner, cov=vm.covariances(vm.cell_of(xy)),
+                     allowed=action_mask(xy, kind, teammate_goals, p.claim_radius))
+
+
+def action_mask(xy: np.ndarray, kind: np.ndarray, teammate_goals: dict[int, np.ndarray],
+                claim_radius: float) -> np.ndarray:
+    """False for the exploration frontiers within `claim_radius` of a teammate's goal; all True
+    when that leaves nothing allowed."""
+    goals = np.array([g for g in teammate_goals.values() if np.all(np.isfinite(g))]).reshape(-1, 2)
+    allowed = np.ones(len(xy), bool)
+    if len(goals) and len(xy):
+        d = np.linalg.norm(xy[:, None] - goals[None], axis=-1).min(axis=1)
+        allowed = ~((kind == EXPLORATION) & (d < claim_radius))
+    return allowed if allowed.any() else np.ones(len(xy), bool)

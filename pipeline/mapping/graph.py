@@ -98,7 +98,7 @@ def build_graph(g: GraphInput) -> Data:
         edge_type=torch.as_tensor(np.r_[et, et]),
         pos=torch.as_tensor(xy, dtype=torch.float32),
         frontier_mask=torch.as_tensor(mask),
-        action_mask=torch.ones(F, dtype=torch.bool),
+        action_mask=torch.as_tensor(g.frontiers.allowed, dtype=torch.bool),
         frontier_xy=torch.as_tensor(g.frontiers.xy, dtype=torch.float32),
         frontier_kind=torch.as_tensor(g.frontiers.kind, dtype=torch.int64),
         frontier_owner=torch.as_tensor(g.frontiers.owner, dtype=torch.int64),

@@ -21,7 +21,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L
 
-from pipeline.sim.robot import NoiseSigmas
+from pipeline.noise import NoiseModel
 
 ROBOT_CHARS = "abcdefgh"
 MAX_ROBOTS = len(ROBOT_CHARS)
@@ -62,23 +62,24 @@ class SlamParams:
     factorization: str           # "CHOLESKY" or "QR"
 
 
-@dataclass(frozen=True)
 class NoiseModels:
-    """The factor noise models, built once per SLAM instance (gtsam-example style)."""
-    prior: gtsam.noiseModel.Base
-    odometry: gtsam.noiseModel.Base
-    bearing_range: gtsam.noiseModel.Base
-    rendezvous: gtsam.noiseModel.Base
+    """The factor noise models (gtsam-example style): built once per SLAM instance, the odometry
+    model once per distinct commanded step length (its accelerometer bound depends on it)."""
 
-    @staticmethod
-    def build(sig: NoiseSigmas, p: SlamParams) -> "NoiseModels":
+    def __init__(self, noise: NoiseModel, p: SlamParams):
         d = gtsam.noiseModel.Diagonal.Sigmas
-        return NoiseModels(
-            prior=d(np.array([p.prior_xy, p.prior_xy, p.prior_theta])),
-            odometry=d(np.array([sig.odom_xy, sig.odom_xy, sig.odom_theta])),
-            bearing_range=d(np.array([sig.sonar_bearing, sig.sonar_range])),
-            rendezvous=d(np.array([sig.rdv_xy, sig.rdv_xy, sig.rdv_theta])),
-        )
+        self._noise = noise
+        self.prior = d(np.array([p.prior_xy, p.prior_xy, p.prior_theta]))
+        self.bearing_range = d(noise.bearing_range_sigmas())
+        self.rendezvous = d(noise.rendezvous_sigmas())
+        self._odometry: dict[float, gtsam.noiseModel.Base] = {}
+
+    def odometry(self, distance: float) -> gtsam.noiseModel.Base:
+        m = self._odometry.get(distance)
+        if m is None:
+            m = self._odometry[distance] = gtsam.noiseModel.Diagonal.Sigmas(
+                self._noise.odometry_sigmas(distance))
+        return m
 
 
 def isam2_params(p: SlamParams) -> gtsam.ISAM2Params:
@@ -96,11 +97,12 @@ def _pose2(v) -> gtsam.Pose2:
 class TeamSlam:
     """The team's joint factor graph, solved incrementally with iSAM2."""
 
-    def __init__(self, n_robots: int, sig: NoiseSigmas, params: SlamParams, record: bool = False):
+    def __init__(self, n_robots: int, noise: NoiseModel, params: SlamParams,
+                 record: bool = False):
         if not 1 <= n_robots <= MAX_ROBOTS:
             raise ValueError(f"team size must be 1..{MAX_ROBOTS}, got {n_robots}")
         self.n = n_robots
-        self.noise = NoiseModels.build(sig, params)
+        self.noise = NoiseModels(noise, params)
         self.isam = gtsam.ISAM2(isam2_params(params))
         self.n_poses = [0] * n_robots          # poses of each robot in the graph
         self.landmarks: dict[int, int] = {}    # landmark id -> robot that first observed it
@@ -132,11 +134,12 @@ class TeamSlam:
             self._values.insert(pose_key(r, 0), p0.compose(rel))
         self.n_poses = [1] * self.n
 
-    def add_odometry(self, robot: int, z: np.ndarray) -> None:
+    def add_odometry(self, robot: int, z: np.ndarray, distance: float) -> None:
+        """Odometry `z` of a step of commanded `distance` m (which sets its noise model)."""
         i = self.n_poses[robot]
         rel = _pose2(z)
         self._graph.add(gtsam.BetweenFactorPose2(pose_key(robot, i - 1), pose_key(robot, i), rel,
-                                                 self.noise.odometry))
+                                                 self.noise.odometry(distance)))
         guess = _pose2(self.current[robot]).compose(rel)
         self._values.insert(pose_key(robot, i), guess)
         self.current[robot] = (guess.x(), guess.y(), guess.theta())  # until update() refines it

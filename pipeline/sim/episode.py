@@ -33,7 +33,9 @@ from pipeline.mapping.slam import (SlamParams, TeamSlam, decode_pose_keys, landm
 from pipeline.mapping.virtual_map import VirtualMap, VirtualMapParams
 from pipeline.sim import apf
 from pipeline.sim.comms import CommParams, Comms
-from pipeline.sim.robot import NoiseSigmas, between1, move, odometry, rendezvous, sonar
+from pipeline.sim.reward import explored
+from pipeline.noise import NoiseModel
+from pipeline.sim.robot import between1, move, odometry, rendezvous, sonar
 from pipeline.sim.world import MapSpec
 
 CHECK_EVERY = 10  # steps between SLAM-RMSE checks while no robot needs a decision
@@ -56,13 +58,21 @@ class LocalMap:
     goals: dict[int, np.ndarray] = field(default_factory=dict)  # teammates' goals it heard of
 
 
+def noise_model(sim: SimConfig) -> NoiseModel:
+    """The sensors' noise model of a SimConfig (`pipeline.noise`)."""
+    n, o, so, rv = sim.noise, sim.odometry, sim.sonar, sim.rendezvous
+    deg = np.deg2rad
+    return NoiseModel(per_bound=n.per_bound, clip=n.clip, isotropic=n.translation == "isotropic",
+                      floor_xy=n.floor_xy, accel_bound=o.accel_bound,
+                      accel_fraction=o.accel_fraction, gyro_bound=float(deg(o.gyro_bound_deg)),
+                      range_bound=so.range_bound, bearing_bound=float(deg(so.bearing_bound_deg)),
+                      rdv_xy_bound=rv.xy_bound, rdv_theta_bound=float(deg(rv.theta_bound_deg)))
+
+
 def sim_params(sim: SimConfig):
     """The library-level parameter objects of a SimConfig."""
     deg = np.deg2rad
-    sig = NoiseSigmas(odom_xy=sim.odometry.sigma_xy, odom_theta=deg(sim.odometry.sigma_theta_deg),
-                      sonar_range=sim.sonar.sigma_range,
-                      sonar_bearing=deg(sim.sonar.sigma_bearing_deg),
-                      rdv_xy=sim.rendezvous.sigma_xy, rdv_theta=deg(sim.rendezvous.sigma_theta_deg))
+    sig = noise_model(sim)
     slam = SlamParams(prior_xy=sim.slam.prior_sigma_xy, prior_theta=sim.slam.prior_sigma_theta,
                       relinearize_threshold=sim.slam.relinearize_threshold,
                       relinearize_skip=sim.slam.relinearize_skip,
@@ -79,14 +89,16 @@ def sim_params(sim: SimConfig):
 
 def mapping_params(sim: SimConfig, world: MapSpec) -> tuple[VirtualMapParams, FrontierParams]:
     m, f = sim.mapping, sim.frontiers
+    sig_b, sig_r = noise_model(sim).bearing_range_sigmas()
     vm = VirtualMapParams(size=world.size, cell=m.cell, sensor_range=sim.sonar.max_range,
-                          prior_sigma=m.prior_sigma, sigma_range=sim.sonar.sigma_range,
-                          sigma_bearing=np.deg2rad(sim.sonar.sigma_bearing_deg),
+                          prior_sigma=m.prior_sigma, sigma_range=float(sig_r),
+                          sigma_bearing=float(sig_b),
                           landmark_radius=world.landmark_radius, refresh_rtol=m.refresh_rtol)
     fr = FrontierParams(boundary_band=world.boundary_band, landmark_radius=world.landmark_radius,
                         clearance=f.clearance, min_distance=f.min_distance,
                         cluster_cells=f.cluster_cells, max_exploration=f.max_exploration,
-                        revisit_distance=f.revisit_distance, max_revisit=f.max_revisit)
+                        revisit_distance=f.revisit_distance, max_revisit=f.max_revisit,
+                        claim_radius=f.claim_radius)
     return vm, fr
 
 
@@ -205,7 +217,7 @@ class TeamEnv:
             turn, dist = apf.plan(pos[r], goal_true, w.landmarks, w.landmark_radius, w.size,
                                   others, self.apf)
             new = move(pos[r], turn, dist)
-            self.slam.add_odometry(r, odometry(pos[r], new, self.sig, self.rng_odom[r]))
+            self.slam.add_odometry(r, odometry(pos[r], new, dist, self.sig, self.rng_odom[r]), dist)
             pos[r] = new
             self.distance[r] += dist
         self.t = t = t + 1
@@ -415,7 +427,7 @@ class TeamEnv:
         self.last_errors = self.errors()
         if (self.last_errors["sigma"] > self.cfg.episode.sigma_max).any():
             self.terminated, self.why = True, "sigma_max"
-        elif self.exploration_ratio() >= self.cfg.episode.eta_min:
+        elif explored(self.exploration_ratio(), self.cfg.episode.eta_min):
             self.terminated, self.why = True, "explored"
 
     def _info(self, events: dict) -> dict:

@@ -2,12 +2,17 @@
 
     r_base = r_step + alpha (d_t - d_{t-1}) + beta (s_t - s_{t-1})
     r      = r_base + r_end    if sigma_t > sigma_max
-             r_base + r_goal   elif eta_t > eta_min
+             r_base + r_goal   elif eta_t >= eta_min
              r_base + r_incre  elif sigma_{t-1} - sigma_t > delta_sigma_min
              r_base            otherwise
 
 d: distance the robot travelled (m), s: area it explored (m^2), sigma: RMSE of its local SLAM map
-(m), eta: exploration ratio of its virtual map.
+(m), eta: the exploration ratio that ends the episode (the team's).
+
+The paper writes eta_t > eta_min in Eq. 8 and calls eta_min "the minimum final exploration ratio
+for a successful exploration"; the episode ends, and counts as a success, at eta >= eta_min.
+`explored` is that one comparison, used by the reward, the episode's end and the evaluation, so
+an episode that ends explored always pays r_goal.
 """
 
 from dataclasses import dataclass
@@ -26,12 +31,17 @@ class RewardParams:
     delta_sigma_min: float
 
 
+def explored(eta: float, eta_min: float) -> bool:
+    """Whether exploration ratio `eta` completes the mission."""
+    return eta >= eta_min
+
+
 def reward(p: RewardParams, d_prev: float, d: float, s_prev: float, s: float,
            sigma_prev: float, sigma: float, eta: float) -> float:
     base = p.r_step + p.alpha * (d - d_prev) + p.beta * (s - s_prev)
     if sigma > p.sigma_max:
         return base + p.r_end
-    if eta > p.eta_min:
+    if explored(eta, p.eta_min):
         return base + p.r_goal
     if sigma_prev - sigma > p.delta_sigma_min:
         return base + p.r_incre

@@ -10,11 +10,11 @@ noise for every landmark, rendezvous noise for every teammate), so the noise of 
 does not depend on which method drove the team there.
 """
 
-from dataclasses import dataclass
-
 import math
 
 import numpy as np
+
+from pipeline.noise import NoiseModel
 
 
 def wrap(a):
@@ -53,53 +53,53 @@ def move(pose: np.ndarray, turn: float, distance: float) -> np.ndarray:
     return np.array([pose[0] + distance * math.cos(th), pose[1] + distance * math.sin(th), th])
 
 
-@dataclass(frozen=True)
-class NoiseSigmas:
-    """Standard deviations of the simulated sensors (also the SLAM factor noise: a consistent
-    estimator models the noise the world really has)."""
-    odom_xy: float          # m per step, translation (the paper's accelerometer error)
-    odom_theta: float       # rad per step (the paper's gyro error)
-    sonar_range: float      # m
-    sonar_bearing: float    # rad
-    rdv_xy: float           # m, relative position of a teammate
-    rdv_theta: float        # rad, relative heading of a teammate
+def odometry(prev: np.ndarray, new: np.ndarray, distance: float, noise: NoiseModel,
+             rng: np.random.Generator) -> np.ndarray:
+    """Noisy relative motion prev -> new in prev's frame, for a step of commanded `distance` m
+    (`pipeline.noise`: gyro on the heading change; accelerometer along the noisy heading, or on
+    body x and y with `isotropic`). Three variates are drawn every step."""
+    u = rng.standard_normal(3)
+    z = between1(prev, new)
+    a = noise.accel(distance)
+    if noise.isotropic:
+        z += noise.draw(np.array([a, a, noise.gyro_bound]), u)
+        z[2] = (z[2] + math.pi) % (2.0 * math.pi) - math.pi
+        return z
+    th = z[2] + float(noise.draw(noise.gyro_bound, u[2]))
+    w = float(noise.draw(a, u[0]))
+    return np.array([z[0] + w * math.cos(th), z[1] + w * math.sin(th),
+                     (th + math.pi) % (2.0 * math.pi) - math.pi])
 
 
-def odometry(prev: np.ndarray, new: np.ndarray, sig: NoiseSigmas, rng: np.random.Generator):
-    """Noisy relative motion prev -> new in prev's frame."""
-    noise = rng.standard_normal(3) * (sig.odom_xy, sig.odom_xy, sig.odom_theta)
-    z = between1(prev, new) + noise
-    z[2] = (z[2] + math.pi) % (2.0 * math.pi) - math.pi
-    return z
-
-
-def sonar(pose: np.ndarray, landmarks: np.ndarray, max_range: float, sig: NoiseSigmas,
+def sonar(pose: np.ndarray, landmarks: np.ndarray, max_range: float, noise: NoiseModel,
           rng: np.random.Generator):
     """Bearing-range to every landmark within `max_range`: (ids, bearings, ranges).
 
     Noise for all landmarks is drawn every call so the stream does not depend on what is seen.
     """
-    noise = rng.standard_normal((len(landmarks), 2))
+    u = rng.standard_normal((len(landmarks), 2))
     if len(landmarks) == 0:
         return np.empty(0, int), np.empty(0), np.empty(0)
     d = landmarks - pose[:2]
     r = np.hypot(d[:, 0], d[:, 1])
     ids = np.flatnonzero(r <= max_range)
-    bearing = wrap(np.arctan2(d[ids, 1], d[ids, 0]) - pose[2] + noise[ids, 0] * sig.sonar_bearing)
-    rng_m = r[ids] + noise[ids, 1] * sig.sonar_range
+    bearing = wrap(np.arctan2(d[ids, 1], d[ids, 0]) - pose[2]
+                   + noise.draw(noise.bearing_bound, u[ids, 0]))
+    rng_m = r[ids] + noise.draw(noise.range_bound, u[ids, 1])
     return ids, bearing, rng_m
 
 
-def rendezvous(poses: np.ndarray, max_range: float, sig: NoiseSigmas, rng: np.random.Generator,
+def rendezvous(poses: np.ndarray, max_range: float, noise: NoiseModel, rng: np.random.Generator,
                observer: int):
     """Relative poses of the teammates within `max_range` of robot `observer`, in its frame.
 
     Returns (ids, measurements (k, 3)); noise for every teammate is drawn each call.
     """
     n = len(poses)
-    noise = rng.standard_normal((n, 3)) * (sig.rdv_xy, sig.rdv_xy, sig.rdv_theta)
+    u = noise.draw(np.array([noise.rdv_xy_bound, noise.rdv_xy_bound, noise.rdv_theta_bound]),
+                   rng.standard_normal((n, 3)))
     d = np.hypot(*(poses[:, :2] - poses[observer, :2]).T)
     ids = np.flatnonzero((d <= max_range) & (np.arange(n) != observer))
-    z = between(poses[observer], poses[ids]) + noise[ids]
+    z = between(poses[observer], poses[ids]) + u[ids]
     z[:, 2] = wrap(z[:, 2])
     return ids, z

@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from pipeline.mapping.frontiers import TYPE_NAMES
+from pipeline.mapping.virtual_map import body_to_world
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams, reward
 
@@ -48,7 +49,7 @@ class EpisodeSummary:
 def _decision_record(env: TeamEnv, r: int, obs, action: int, seconds: float,
                      decision: int) -> dict:
     e = env.last_errors
-    cov = obs.pose_cov
+    cov = body_to_world(obs.pose_cov, obs.pose[2])   # world frame, as the errors
     return {
         "decision": decision, "robot": r, "step": env.t, "eta": env.exploration_ratio(), "eta_robot": obs.eta,
         "rmse_pose": e["rmse_pose"], "rmse_landmark": e["rmse_landmark"],
@@ -58,7 +59,7 @@ def _decision_record(env: TeamEnv, r: int, obs, action: int, seconds: float,
         "n_frontiers": len(obs.frontiers), "n_vertices": int(obs.graph.num_nodes),
         "goal_x": float(obs.frontiers.xy[action, 0]), "goal_y": float(obs.frontiers.xy[action, 1]),
         "ex": float(e["current_error"][r, 0]), "ey": float(e["current_error"][r, 1]),
-        "etheta": float(e["current_error"][r, 2]),
+        "etheta": float(e["current_error"][r, 2]), "theta_est": float(obs.pose[2]),
         "cxx": float(cov[0, 0]), "cxy": float(cov[0, 1]), "cyy": float(cov[1, 1]),
         "ctt": float(cov[2, 2]), "map_aopt": env.maps[r].a_optimality()[1],
         "decision_ms": 1e3 * seconds,
@@ -81,7 +82,7 @@ def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
         state, action, d0, s0, sig0, t0 = pending.pop(r)
         sig = float(env.last_errors["sigma"][r])
         rew = reward(rp, d0, float(env.distance[r]), s0, env.explored_area(r), sig0, sig,
-                     env.maps[r].exploration_ratio())
+                     env.exploration_ratio())
         returns[r] += rew
         if on_transition is not None:
             on_transition(RobotTransition(r, state, action, rew, next_state, terminated,

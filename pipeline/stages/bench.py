@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from pipeline.agents.baselines import nearest_exploration
 from pipeline.config import Config
 from pipeline.mapping.slam import landmark_key, pose_key, replay
 from pipeline.sim.episode import TeamEnv
@@ -68,12 +69,6 @@ def _bench_env(cfg: Config, record: bool) -> TeamEnv:
     return env
 
 
-def nearest_exploration_frontier(obs) -> np.ndarray:
-    ex = obs.frontiers.kind == 0
-    xy = obs.frontiers.xy[ex] if ex.any() else obs.frontiers.xy
-    return xy[np.argmin(np.linalg.norm(xy - obs.pose[:2], axis=1))]
-
-
 def run_nf_episode(cfg: Config):
     """Nearest-frontier episode on paper map 0; (env, observe seconds of mid-episode decisions)."""
     env = _bench_env(cfg, record=False)
@@ -86,7 +81,7 @@ def run_nf_episode(cfg: Config):
             obs = env.observe(r)
             if 100 <= env.t <= 200:
                 seconds.append(time.perf_counter() - t0)
-            goals[r] = nearest_exploration_frontier(obs)
+            goals[r] = obs.frontiers.xy[nearest_exploration(obs.frontiers, obs.pose)]
         ready, term, trunc, _ = env.step(goals)
         if term or trunc:
             return env, seconds

@@ -57,5 +57,5 @@ STAGE = Stage(name="evaluate", area="results",
               sections=("evaluate", "sim", "train.reward", "train.net"),
               inputs=("maps", "select"),
               code=("stages/evaluate.py", "evaluation.py", "methods.py", "parallel.py", "agents",
-                    "sim", "mapping"),
+                    "sim", "mapping", "noise.py"),
               run=run, variants=map_set_configs, exclude=EXECUTION_KEYS)

@@ -54,9 +54,11 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     log = pd.read_csv(Path(inputs["train"]) / "train_log.csv")
     weights = (Path(inputs["select"]) / "policy.pt").read_bytes()
     sets = {"main": maps_stage.load(inputs["maps"])}
-    tasks = {f"{t.method}|{t.map_set}|{t.map_index}|{t.seed_index}|{t.team_size}|{t.comm.name}": t
-             for t in grid(cfg, sets | {k: [] for k in _extra_sets(cfg)}, weights,
-                           reward_params(cfg), net_params(cfg))}
+    tasks = {t.episode_id: t for t in grid(cfg, sets | {k: [] for k in _extra_sets(cfg)},
+                                           weights, reward_params(cfg), net_params(cfg))}
+    summary = summary[summary["noise"] == "paper"]     # the noise sweep has its own figure
+    noise_sweep = pd.read_csv(tab / "summary.csv")
+    episodes = episodes[episodes["noise"] == "paper"]
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a figure that warns is a bug
         base = summary[(summary["team_size"] == cfg.sim.team_size) &
@@ -102,6 +104,14 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
                         (summary["map_set"] == "main")]
         _save(plots.metric_by(comms, "comm", "exploration_ratio", "exploration ratio",
                               "communication"), out, "comm_robustness", dpi)
+        levels = {"paper": cfg.sim.noise.per_bound,
+                  **{n.name: n.per_bound for n in cfg.evaluate.noise_settings}}
+        noisy = noise_sweep[(noise_sweep["team_size"] == cfg.sim.team_size) &
+                            (noise_sweep["comm"] == "perfect") &
+                            (noise_sweep["map_set"] == "main")]
+        if noisy["noise"].nunique() > 1:
+            gyro = {k: cfg.sim.odometry.gyro_bound_deg / v for k, v in levels.items()}
+            _save(plots.noise_sweep(noisy, gyro), out, "noise_sweep", dpi)
 
 
 
@@ -113,6 +123,6 @@ STAGE = Stage(name="figures", area="results", sections=("figures", "sim", "evalu
                                                         "train.reward", "train.net"),
               inputs=("maps", "train", "select", "tables"),
               code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py",
-                    "methods.py", "agents", "sim", "mapping"),
+                    "methods.py", "agents", "sim", "mapping", "noise.py"),
               run=run, exclude=("evaluate.executor", "evaluate.workers", "evaluate.scheduler"),
               publish="paper_figs")

@@ -27,6 +27,10 @@ from pipeline.cache import Stage
 from pipeline.config import Config
 
 CHECKPOINT = "checkpoint.pt"
+# The code a training run executes (the policy classes the evaluation alone uses stay out, so
+# changing a planner does not retrain).
+LEARNER_CODE = ("agents/training.py", "agents/gcn_dqn.py", "agents/baselines.py", "sim",
+                "mapping", "noise.py", "analysis/learning.py")
 
 
 def _save(obj, path: Path) -> None:
@@ -86,5 +90,5 @@ def evidence(cfg: Config, trainer: Trainer) -> dict:
 
 
 STAGE = Stage(name="train", area="results", sections=("maps", "sim", "train"), inputs=(),
-              code=("stages/train.py", "agents", "sim", "mapping", "analysis/learning.py"),
+              code=("stages/train.py", *LEARNER_CODE),
               run=run, resumable=True)
