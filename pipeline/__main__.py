@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for t in targets:
         pipe.ensure(t, cfg)
-    if cfg.figures.docs and "figures" in {n for t in targets for n in pipe.upstream(t)}:
+    if cfg.figures.docs and "figures" in {n for t in targets for n in pipe.upstream(t, cfg)}:
         docs = pipe.root / "docs" / "figures"
         docs.mkdir(parents=True, exist_ok=True)
         for png in sorted((pipe.root / "paper_figs" / cfg.name).glob("*.png")):

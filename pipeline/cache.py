@@ -42,7 +42,9 @@ class Stage:
     name: str
     area: str                      # "data" or "results"
     sections: tuple[str, ...]      # config sections it reads, dotted ("maps", "sim.sonar")
-    inputs: tuple[str, ...]        # names of the stages whose artifacts it reads
+    # Names of the stages whose artifacts it reads, or a function of the config giving them
+    # (the evaluation reads the trained policy only when a learned method is in its grid).
+    inputs: tuple[str, ...] | Callable[[Config], tuple[str, ...]]
     code: tuple[str, ...]          # source files or folders, relative to the package root
     run: Callable[..., None]
     resumable: bool = False
@@ -119,14 +121,18 @@ class Pipeline:
         st = self.stages[name]
         return st.variants(cfg) if st.variants is not None else {}
 
+    def inputs_of(self, name: str, cfg: Config) -> tuple[str, ...]:
+        ins = self.stages[name].inputs
+        return tuple(ins(cfg)) if callable(ins) else tuple(ins)
+
     def input_keys(self, name: str, cfg: Config) -> dict:
-        keys = {i: self.key(i, cfg) for i in self.stages[name].inputs}
+        keys = {i: self.key(i, cfg) for i in self.inputs_of(name, cfg)}
         for label, (stage, vcfg) in self._variants(name, cfg).items():
             keys[label] = self.key(stage, vcfg)
         return keys
 
     def input_folders(self, name: str, cfg: Config) -> dict:
-        folders = {i: self.folder(i, cfg) for i in self.stages[name].inputs}
+        folders = {i: self.folder(i, cfg) for i in self.inputs_of(name, cfg)}
         for label, (stage, vcfg) in self._variants(name, cfg).items():
             folders[label] = self.folder(stage, vcfg)
         return folders
@@ -140,12 +146,12 @@ class Pipeline:
     def is_cached(self, name: str, cfg: Config) -> bool:
         return (self.folder(name, cfg) / "manifest.json").is_file()
 
-    def upstream(self, name: str) -> list[str]:
-        """`name` and every stage it depends on, inputs first."""
+    def upstream(self, name: str, cfg: Config) -> list[str]:
+        """`name` and every stage it depends on under `cfg`, inputs first."""
         order: list[str] = []
 
         def visit(n: str) -> None:
-            for i in self.stages[n].inputs:
+            for i in self.inputs_of(n, cfg):
                 visit(i)
             if n not in order:
                 order.append(n)
@@ -156,7 +162,7 @@ class Pipeline:
     # -- running ---------------------------------------------------------------------------------
     def ensure(self, name: str, cfg: Config, log=print) -> Path:
         """Run `name` and what it needs, each only if not cached; the artifact folder of `name`."""
-        for n in self.upstream(name):
+        for n in self.upstream(name, cfg):
             for stage, vcfg in self._variants(n, cfg).values():
                 self.ensure(stage, vcfg, log)
             self._ensure_one(n, cfg, log)

@@ -367,6 +367,35 @@ class SelectConfig:
 
 
 # --------------------------------------------------------------------------------------------------
+# planners: the classic baselines' constants
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class CostUtilityConfig:
+    # Predecessor's CE planner: w_d = 1 per metre, w_t = 10 for a goal on a teammate's; the
+    # penalty falls to 0 at `task_radius` m (ours: 15 m, two sensor ranges).
+    w_distance: float = spec(1.0, ge=0.0)
+    w_task: float = spec(10.0, ge=0.0)
+    task_radius: float = spec(15.0, gt=0.0)
+
+
+@dataclass
+class EMConfig:
+    # Predecessor's EM utility: u_map + 100 max(1 - eta, 0) u_task + 10 eta u_dist.
+    w_task: float = spec(100.0, ge=0.0)
+    w_distance: float = spec(10.0, ge=0.0)
+    task_radius: float = spec(15.0, gt=0.0)
+    # Virtual poses along the way to a candidate, every this many metres (ours: 5 m, a keyframe
+    # every 5 steps of 1 m, as the virtual map folds them).
+    path_step: float = spec(5.0, gt=0.0)
+
+
+@dataclass
+class PlannersConfig:
+    cost_utility: CostUtilityConfig = field(default_factory=CostUtilityConfig)
+    em: EMConfig = field(default_factory=EMConfig)
+
+
+# --------------------------------------------------------------------------------------------------
 # evaluate: methods x maps x seeds x team sizes x communication x map sets
 # --------------------------------------------------------------------------------------------------
 
@@ -492,6 +521,7 @@ class Config:
     sim: SimConfig = field(default_factory=SimConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     select: SelectConfig = field(default_factory=SelectConfig)
+    planners: PlannersConfig = field(default_factory=PlannersConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     tables: TablesConfig = field(default_factory=TablesConfig)
     figures: FiguresConfig = field(default_factory=FiguresConfig)

@@ -47,6 +47,7 @@ class EvalTask:
     reward: RewardParams
     net: NetParams
     weights: bytes | None          # the learned policy's state_dict, serialised
+    params: tuple = ()             # the planner's constants, (name, value) pairs
 
     @property
     def noise_name(self) -> str:
@@ -99,7 +100,8 @@ def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: bytes | None,
                     team_size=n,
                     comm=NO_COMM if method in methods.NO_COMMUNICATION else comms[comm],
                     noise=noises[nz], world=world, sim=cfg.sim, reward=rp, net=net,
-                    weights=weights if methods.is_learned(method) else None))
+                    weights=weights if methods.is_learned(method) else None,
+                    params=tuple(sorted(methods.planner_params(method, cfg.planners).items()))))
     return tasks
 
 
@@ -115,7 +117,7 @@ def make_policy(task: EvalTask):
         if task.weights is None:
             raise ValueError(f"method {task.method} needs trained weights")
         return methods.build(task.method, q=load_q(task.net, task.weights))
-    return methods.build(task.method, seed=task.episode_seed)
+    return methods.build(task.method, seed=task.episode_seed, params=dict(task.params))
 
 
 def _sim_for(task: EvalTask) -> SimConfig:

@@ -2,20 +2,22 @@
 
 To compare a new planner: write a class with `choose(obs, env) -> frontier index` (and, if it
 draws random numbers, `reset(env)` to seed itself per episode), add one line here, and name it in
-`evaluate.methods` of a config. This module imports nothing heavy, so the config can check method
+`evaluate.methods` of a config. A planner with constants names its section of the config's
+`planners` (its fields become the constructor's keyword arguments). This module imports nothing heavy, so the config can check method
 names against it before any work.
 """
 
 import importlib
 
-# name -> (module:class, keyword arguments). "learned" methods get the trained Q-network.
+# name -> (module:class, its section of `planners` or None). "learned" methods get the trained
+# Q-network.
 POLICIES = {
-    "learned": ("pipeline.agents.training:GreedyPolicy", {}),
-    "learned_nocomm": ("pipeline.agents.training:GreedyPolicy", {}),
-    "nearest": ("pipeline.agents.baselines:NearestFrontier", {}),
-    "random": ("pipeline.agents.baselines:RandomFrontier", {}),
-    "cost_utility": ("pipeline.agents.baselines:CostUtility", {}),
-    "em": ("pipeline.agents.em:EMPlanner", {}),
+    "learned": ("pipeline.agents.training:GreedyPolicy", None),
+    "learned_nocomm": ("pipeline.agents.training:GreedyPolicy", None),
+    "nearest": ("pipeline.agents.baselines:NearestFrontier", None),
+    "random": ("pipeline.agents.baselines:RandomFrontier", None),
+    "cost_utility": ("pipeline.agents.baselines:CostUtility", "cost_utility"),
+    "em": ("pipeline.agents.em:EMPlanner", "em"),
 }
 # Methods that act without any communication (the evaluation forces drop = 1 for them).
 NO_COMMUNICATION = ("learned_nocomm",)
@@ -25,9 +27,18 @@ def is_learned(name: str) -> bool:
     return name.startswith("learned")
 
 
-def build(name: str, q=None, seed: int = 0):
-    """A fresh policy object for method `name` (q: the trained Q-network for learned ones)."""
-    target, kwargs = POLICIES[name]
+def planner_params(name: str, planners) -> dict:
+    """The constructor's keyword arguments of method `name` from the config's `planners`."""
+    import dataclasses
+    section = POLICIES[name][1]
+    return dataclasses.asdict(getattr(planners, section)) if section else {}
+
+
+def build(name: str, q=None, seed: int = 0, params: dict | None = None):
+    """A fresh policy object for method `name` (q: the trained Q-network for learned ones;
+    params: its planner constants, `planner_params`)."""
+    target, _ = POLICIES[name]
+    kwargs = dict(params or {})
     module, cls = target.split(":")
     klass = getattr(importlib.import_module(module), cls)
     if is_learned(name):

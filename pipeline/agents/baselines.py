@@ -48,8 +48,9 @@ class NearestFrontier:
         return nearest_exploration(obs.frontiers, obs.pose)
 
 
-def _teammate_goals(env, r: int) -> np.ndarray:
-    goals = [g for g in env.local_map(r).goals.values() if np.all(np.isfinite(g))]
+def teammate_goals(local_map) -> np.ndarray:
+    """(k, 2) the current goals of the teammates a robot has heard of (its `LocalMap`)."""
+    goals = [g for g in local_map.goals.values() if np.all(np.isfinite(g))]
     return np.array(goals).reshape(-1, 2)
 
 
@@ -67,12 +68,12 @@ class CostUtility:
     minimise w_d * distance + w_t * penalty(near a teammate's goal) over exploration frontiers."""
     name = "cost_utility"
 
-    def __init__(self, w_distance: float = 1.0, w_task: float = 10.0, radius: float = 15.0):
-        self.w_d, self.w_t, self.radius = w_distance, w_task, radius
+    def __init__(self, w_distance: float = 1.0, w_task: float = 10.0, task_radius: float = 15.0):
+        self.w_d, self.w_t, self.radius = w_distance, w_task, task_radius
 
     def choose(self, obs, env) -> int:
         fr = obs.frontiers
         d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
-        score = self.w_d * d + self.w_t * task_penalty(fr.xy, _teammate_goals(env, obs.robot),
-                                                       self.radius)
+        score = self.w_d * d + self.w_t * task_penalty(
+            fr.xy, teammate_goals(env.local_map(obs.robot)), self.radius)
         return preferred_exploration(fr, score)

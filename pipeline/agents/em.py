@@ -1,43 +1,53 @@
-"""EM-style uncertainty planner (Wang & Englot; the multi-robot version of Huang et al.).
+"""EM planner (Wang & Englot; the multi-robot version of Huang et al.), faithful to its authors.
 
-Each candidate frontier is scored by the predicted change of the virtual map's A-optimality after
-the robot travels there, plus weighted distance and task-allocation terms; the lowest score wins:
+Each candidate frontier is scored by the predicted uncertainty of the whole virtual map after the
+robot has travelled there, plus the predecessor's task-allocation and distance terms; the lowest
+utility wins:
 
-    score(f) = sum over the cells seen from f of [tr Sigma_cell^new - tr Sigma_cell^now]
-               + w_d * |f - x| + w_t * penalty(f near a teammate's goal)
+    U(f) = u_map(f) + w_task * max(1 - eta, 0) * u_task(f) + w_distance * eta * u_dist(f)
 
-The prediction is linear and closed-form, never a fresh factor graph per candidate:
-  1. the pose covariance is propagated along the straight path to f (n steps of odometry noise,
-     summed in closed form: F^k = I + k N for a constant heading);
-  2. every known landmark within sensor range of f corrects it with a virtual noiseless-position
-     bearing-range observation (information form, the landmark's own covariance included);
-  3. the cells within range of f receive the predicted cell covariance (the virtual-map formula)
-     fused by covariance intersection, and the traces are compared.
-`predict_arrival_covariance` and `predicted_map_gain` are pure functions; the bench compares the
-planner with rebuilding iSAM2 and `Marginals` per candidate.
+  u_map  = A-optimality of the whole virtual map after the trip, sum over cells of tr(Sigma_cell)
+           (m^2), computed as its change from now (cells never reached keep theirs and cancel,
+           so only the cells seen along the way count; the argmin is the same);
+  u_task = task-allocation penalty in [0, 1] of f near a teammate's goal (`task_penalty`);
+  u_dist = straight-line distance to f (m);
+  eta    = the robot's exploration ratio: early on, spreading out matters; late, distance does.
+Predecessor's weights: w_task = 100, w_distance = 10 (REFERENCE.md §2); they live in the config.
+
+The prediction is linear and closed-form, never a fresh factor graph per candidate. Along the
+straight path to f, a virtual pose every `path_step` m (and at f):
+  1. the pose covariance is propagated from the previous virtual pose (odometry noise summed in
+     closed form, `propagate_straight`);
+  2. every known landmark within sensor range corrects it, as a bearing-range observation that
+     carries the landmark's own covariance (`landmark_correction`);
+  3. the cells within range receive the predicted cell covariance (the virtual-map formula),
+     fused by covariance intersection into the candidate's copy of the map, in path order.
+All candidates advance together, one virtual pose at a time (`predicted_map_gain`).
 """
 
 import numpy as np
 
-from pipeline.agents.baselines import _teammate_goals, task_penalty
+from pipeline.agents.baselines import task_penalty, teammate_goals
 from pipeline.mapping.slam import landmark_key
 from pipeline.mapping.virtual_map import (_inv2, body_to_world, cell_covariance,
                                           covariance_intersection, jacobians)
 
 
-def propagate_straight(P0: np.ndarray, heading: np.ndarray, n: np.ndarray, q_xy: float,
-                       q_theta: float) -> np.ndarray:
+def propagate_straight(P0: np.ndarray, heading: np.ndarray, n: np.ndarray, q_along: float,
+                       q_theta: float, q_lateral: float | None = None) -> np.ndarray:
     """World-frame pose covariance after n unit steps at constant heading, for K candidates:
-    P_n = F^n P0 F^nT + sum_k F^k G Q G^T F^kT with F^k = I + k N."""
+    P_n = F^n P0 F^nT + sum_k F^k G Q G^T F^kT with F^k = I + k N, Q = diag(q_along^2,
+    q_lateral^2, q_theta^2) in the heading's frame (q_lateral defaults to q_along)."""
+    q_lateral = q_along if q_lateral is None else q_lateral
     K = len(heading)
     c, s = np.cos(heading), np.sin(heading)
     N = np.zeros((K, 3, 3))
     N[:, 0, 2], N[:, 1, 2] = -s, c
     G = np.zeros((K, 3, 3))
     G[:, 0, 0], G[:, 0, 1], G[:, 1, 0], G[:, 1, 1], G[:, 2, 2] = c, -s, s, c, 1.0
-    M = G @ np.diag([q_xy ** 2, q_xy ** 2, q_theta ** 2]) @ np.swapaxes(G, 1, 2)
+    M = G @ np.diag([q_along ** 2, q_lateral ** 2, q_theta ** 2]) @ np.swapaxes(G, 1, 2)
     NT = np.swapaxes(N, 1, 2)
-    n = n.astype(float)
+    n = np.asarray(n, float)
     Fn = np.eye(3) + n[:, None, None] * N
     s1 = (n * (n - 1) / 2)[:, None, None]
     s2 = ((n - 1) * n * (2 * n - 1) / 6)[:, None, None]
@@ -48,64 +58,109 @@ def propagate_straight(P0: np.ndarray, heading: np.ndarray, n: np.ndarray, q_xy:
 def landmark_correction(P: np.ndarray, poses: np.ndarray, landmarks: np.ndarray,
                         landmark_cov: np.ndarray, sensor_range: float, sig_b: float,
                         sig_r: float) -> np.ndarray:
-    """Posterior world-frame pose covariance after observing every landmark within range."""
-    out = P.copy()
-    if len(landmarks) == 0:
-        return out
-    R = np.diag([sig_b ** 2, sig_r ** 2])
-    for k in range(len(P)):
-        d = np.linalg.norm(landmarks - poses[k, :2], axis=1)
-        sel = np.flatnonzero((d <= sensor_range) & (d > 0.5))
-        if len(sel) == 0:
-            continue
-        hx, hl = jacobians(poses[k], landmarks[sel])
-        S = R + hl @ landmark_cov[sel] @ np.swapaxes(hl, 1, 2)
-        info = np.linalg.inv(P[k]) + np.einsum("lji,ljk,lkm->im", hx, np.linalg.inv(S), hx)
-        out[k] = np.linalg.inv(info)
-    return out
+    """Posterior world-frame pose covariances (K, 3, 3) after each pose (K, 3) observes every
+    landmark (L, 2) within range, in information form, vectorised over poses and landmarks."""
+    if len(landmarks) == 0 or len(P) == 0:
+        return P.copy()
+    K, L = len(P), len(landmarks)
+    d = np.linalg.norm(landmarks[None] - poses[:, None, :2], axis=-1)       # (K, L)
+    seen = (d <= sensor_range) & (d > 0.5)
+    if not seen.any():
+        return P.copy()
+    hx, hl = jacobians(np.repeat(poses, L, axis=0), np.tile(landmarks, (K, 1)))
+    S = np.diag([sig_b ** 2, sig_r ** 2]) + hl @ np.tile(landmark_cov, (K, 1, 1)) @ \
+        np.swapaxes(hl, 1, 2)
+    gain = np.einsum("nji,njk,nkm->nim", hx, np.linalg.inv(S), hx).reshape(K, L, 3, 3)
+    info = np.linalg.inv(P) + np.einsum("kl,klij->kij", seen.astype(float), gain)
+    out = np.linalg.inv(info)
+    return np.where(seen.any(axis=1)[:, None, None], out, P)
 
 
-def predicted_map_gain(vm, poses: np.ndarray, P_world: np.ndarray, sig_b: float,
-                       sig_r: float) -> np.ndarray:
-    """Sum over the cells within range of each predicted pose of the change of the cell
-    covariance trace (negative = the map gets more certain)."""
-    gain = np.zeros(len(poses))
-    for k in range(len(poses)):
-        idx = vm.cells_in_range(poses[k])
-        if len(idx) == 0:
+def path_samples(start: np.ndarray, goals: np.ndarray, path_step: float):
+    """Virtual poses every `path_step` m along the straight paths start -> goal (the goal last):
+    (positions (K, S, 2), valid (K, S) bool, distance of each from the start (K, S), headings
+    (K,), path lengths (K,))."""
+    delta = goals - start[:2]
+    dist = np.linalg.norm(delta, axis=1)
+    heading = np.arctan2(delta[:, 1], delta[:, 0])
+    count = np.maximum(np.ceil(dist / path_step).astype(int), 1)
+    S = int(count.max()) if len(count) else 0
+    j = np.arange(1, S + 1)
+    along = np.minimum(j[None] * path_step, dist[:, None])                  # (K, S)
+    valid = j[None] <= count[:, None]
+    unit = np.column_stack([np.cos(heading), np.sin(heading)])
+    xy = start[None, None, :2] + along[..., None] * unit[:, None]
+    return xy, valid, along, heading, dist
+
+
+def predicted_map_gain(vm, xy: np.ndarray, valid: np.ndarray, heading: np.ndarray,
+                       P_world: np.ndarray, sig_b: float, sig_r: float) -> np.ndarray:
+    """Change of the whole map's A-optimality (sum of cell covariance traces, m^2; negative =
+    more certain) when each candidate's virtual poses (K, S) with world covariances (K, S, 3, 3)
+    fold their cells in path order, each candidate into its own copy of the map."""
+    K, S = valid.shape
+    cells = [[vm.cells_in_range(xy[k, j]) if valid[k, j] else np.empty(0, int)
+              for j in range(S)] for k in range(K)]
+    union = [np.unique(np.concatenate(c)) if any(len(x) for x in c) else np.empty(0, int)
+             for c in cells]
+    offset = np.cumsum([0] + [len(u) for u in union])
+    local = vm.info[np.concatenate(union)] if offset[-1] else np.empty((0, 2, 2))
+    before = local.copy()
+    for j in range(S):
+        pos, ks, cs = [], [], []
+        for k in range(K):
+            c = cells[k][j]
+            if len(c):
+                pos.append(offset[k] + np.searchsorted(union[k], c))
+                ks.append(np.full(len(c), k))
+                cs.append(c)
+        if not pos:
             continue
-        new_info = _inv2(cell_covariance(poses[k], P_world[k], vm.centres[idx], sig_b, sig_r))
-        fused = covariance_intersection(vm.info[idx], new_info)
-        gain[k] = np.einsum("kii->", _inv2(fused)) - np.einsum("kii->", _inv2(vm.info[idx]))
-    return gain
+        pos, ks, cs = np.concatenate(pos), np.concatenate(ks), np.concatenate(cs)
+        pose = np.column_stack([xy[ks, j], heading[ks]])
+        obs = _inv2(cell_covariance(pose, P_world[ks, j], vm.centres[cs], sig_b, sig_r))
+        local[pos] = covariance_intersection(local[pos], obs)
+    tr = np.einsum("kii->k", _inv2(local)) - np.einsum("kii->k", _inv2(before))
+    return np.array([tr[offset[k]:offset[k + 1]].sum() for k in range(K)])
 
 
 class EMPlanner:
+    """The EM utility (module docstring); constants from the config's `planners.em`."""
     name = "em"
 
-    def __init__(self, w_distance: float = 1.0, w_task: float = 50.0, task_radius: float = 15.0):
-        self.w_d, self.w_t, self.radius = w_distance, w_task, task_radius
+    def __init__(self, w_task: float = 100.0, w_distance: float = 10.0,
+                 task_radius: float = 15.0, path_step: float = 5.0):
+        self.w_t, self.w_d, self.radius, self.path_step = w_task, w_distance, task_radius, \
+            path_step
 
-    def scores(self, obs, env) -> np.ndarray:
+    def utilities(self, obs, env) -> np.ndarray:
         fr, pose = obs.frontiers, obs.pose
-        delta = fr.xy - pose[:2]
-        dist = np.linalg.norm(delta, axis=1)
-        heading = np.arctan2(delta[:, 1], delta[:, 0])
+        xy, valid, along, heading, dist = path_samples(pose, fr.xy, self.path_step)
+        K, S = valid.shape
         step = env.cfg.motion.step_length
-        n = np.ceil(dist / step)
-        P0 = body_to_world(obs.pose_cov, pose[2])
         q = env.sig.odometry_sigmas(step)
-        P = propagate_straight(P0, heading, n, q[0], q[2])
-        arrive = np.column_stack([fr.xy, heading])
+        sig_b, sig_r = env.sig.bearing_range_sigmas()
         local = env.local_map(obs.robot)
         ids = np.flatnonzero(local.landmarks & np.isfinite(env.landmark_xy[:, 0]))
+        lm_xy = env.landmark_xy[ids]
         lm_cov = env.covariances([landmark_key(j) for j in ids.tolist()]) if len(ids) \
             else np.empty((0, 2, 2))
-        P = landmark_correction(P, arrive, env.landmark_xy[ids], lm_cov,
-                                env.cfg.sonar.max_range, *env.sig.bearing_range_sigmas())
-        gain = predicted_map_gain(env.maps[obs.robot], arrive, P, *env.sig.bearing_range_sigmas())
-        return gain + self.w_d * dist + self.w_t * task_penalty(
-            fr.xy, _teammate_goals(env, obs.robot), self.radius)
+        P = np.broadcast_to(body_to_world(obs.pose_cov, pose[2]), (K, 3, 3)).copy()
+        covs = np.zeros((K, S, 3, 3))
+        done = np.zeros(K)
+        for j in range(S):
+            n = np.where(valid[:, j], np.ceil((along[:, j] - done) / step), 0.0)
+            P = propagate_straight(P, heading, n, q[0], q[2], q[1])
+            poses = np.column_stack([xy[:, j], heading])
+            P = np.where(valid[:, j, None, None],
+                         landmark_correction(P, poses, lm_xy, lm_cov, env.cfg.sonar.max_range,
+                                             sig_b, sig_r), P)
+            covs[:, j] = P
+            done = np.where(valid[:, j], along[:, j], done)
+        u_map = predicted_map_gain(env.maps[obs.robot], xy, valid, heading, covs, sig_b, sig_r)
+        eta = obs.eta
+        u_task = task_penalty(fr.xy, teammate_goals(local), self.radius)
+        return u_map + self.w_t * max(1.0 - eta, 0.0) * u_task + self.w_d * eta * dist
 
     def choose(self, obs, env) -> int:
-        return int(np.argmin(np.where(obs.frontiers.allowed, self.scores(obs, env), np.inf)))
+        return int(np.argmin(np.where(obs.frontiers.allowed, self.utilities(obs, env), np.inf)))

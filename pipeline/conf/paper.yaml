@@ -29,6 +29,9 @@ evaluate:
        comms: [range20, drop50, delay10], map_sets: [main]}
     - {name: map_size, methods: [learned, nearest, em], team_sizes: [3],
        comms: [perfect], map_sets: [small, large]}
+    # the paper's noise against a step between and the bounds used as sigma (harsh)
+    - {name: noise, methods: [learned, nearest, em], team_sizes: [3], comms: [perfect],
+       map_sets: [main], noises: [mid, harsh]}
 figures:
   dpi: 110
   docs: true

@@ -30,6 +30,8 @@ evaluate:
        map_sets: [main]}
     - {name: map_size, methods: [learned], team_sizes: [3], comms: [perfect],
        map_sets: [tiny]}
+    - {name: noise, methods: [nearest], team_sizes: [3], comms: [perfect], map_sets: [main],
+       noises: [harsh]}
 figures:
   smooth: 5
   dpi: 100

@@ -6,6 +6,7 @@ drawn (and the constraints checked on the rounded values) so the serialised maps
 on every machine. `MapSpec.to_dict` / `from_dict` give the plain JSON form the maps stage writes.
 """
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,10 +15,14 @@ from pipeline.config import MapsConfig
 
 DECIMALS = 3  # millimetres
 FORMAT = "pipeline.maps/1"
+# Bounds of the placement searches, whatever the config: wall-clock seconds per map, and random
+# candidates per map in all (first robots and teammates together) as a multiple of max_tries.
+SEARCH_SECONDS = 30.0
+TEAM_DRAWS_PER_TRY = 10
 
 
 class MapGenerationError(RuntimeError):
-    pass
+    """A map the config describes could not be placed; the message names the keys to change."""
 
 
 @dataclass(frozen=True)
@@ -72,23 +77,25 @@ def _round(a: np.ndarray) -> np.ndarray:
     return np.round(a, DECIMALS) + 0.0  # + 0.0 turns -0.0 into 0.0
 
 
-def _place_landmarks(p: MapsConfig, rng: np.random.Generator) -> np.ndarray:
+def _place_landmarks(p: MapsConfig, rng: np.random.Generator, deadline: float) -> np.ndarray:
     lo, hi = p.boundary_band, p.size - p.boundary_band
     pts = np.empty((0, 2))
     tries = 0
     while len(pts) < p.landmarks:
         tries += 1
-        if tries > p.max_tries:
+        if tries > p.max_tries or time.monotonic() > deadline:
             raise MapGenerationError(
-                f"placed only {len(pts)} of {p.landmarks} landmarks at min_spacing "
-                f"{p.min_spacing} m after {p.max_tries} tries")
+                f"maps.landmarks = {p.landmarks}: placed only {len(pts)} at maps.min_spacing = "
+                f"{p.min_spacing} m in {tries - 1} tries; lower maps.landmarks or "
+                f"maps.min_spacing, or raise maps.max_tries")
         c = _round(rng.uniform(lo, hi, size=2))
         if len(pts) == 0 or np.min(np.linalg.norm(pts - c, axis=1)) >= p.min_spacing:
             pts = np.vstack([pts, c])
     return pts
 
 
-def _place_team(p: MapsConfig, landmarks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def _place_team(p: MapsConfig, landmarks: np.ndarray, rng: np.random.Generator,
+                deadline: float) -> np.ndarray:
     lo, hi = p.boundary_band, p.size - p.boundary_band
     keep_out = p.landmark_radius + p.start_clearance
 
@@ -97,13 +104,20 @@ def _place_team(p: MapsConfig, landmarks: np.ndarray, rng: np.random.Generator) 
             return False
         return len(landmarks) == 0 or np.min(np.linalg.norm(landmarks - c, axis=1)) >= keep_out
 
+    draws = 0
     for _ in range(p.max_tries):
+        draws += 1
+        if draws > TEAM_DRAWS_PER_TRY * p.max_tries or time.monotonic() > deadline:
+            break
         first = _round(rng.uniform(lo, hi, size=2))
         if not clear(first):
             continue
         team = [first]
         for _ in range(p.max_tries):
             if len(team) == p.robots:
+                break
+            draws += 1
+            if draws > TEAM_DRAWS_PER_TRY * p.max_tries or time.monotonic() > deadline:
                 break
             # uniform in the disc of radius start_max_distance around the first robot
             r = p.start_max_distance * np.sqrt(rng.uniform())
@@ -115,15 +129,18 @@ def _place_team(p: MapsConfig, landmarks: np.ndarray, rng: np.random.Generator) 
         if len(team) == p.robots:
             headings = _round(rng.uniform(-np.pi, np.pi, size=p.robots))
             return np.column_stack([np.asarray(team), headings])
-    raise MapGenerationError(f"could not place {p.robots} robots pairwise within "
-                             f"{p.start_max_distance} m and clear of landmarks")
+    raise MapGenerationError(
+        f"maps.robots = {p.robots}: could not place them pairwise {p.start_min_distance}-"
+        f"{p.start_max_distance} m apart and {keep_out} m clear of landmarks in {draws} draws; "
+        f"lower maps.robots or maps.start_min_distance, or raise maps.start_max_distance")
 
 
 def generate_map(p: MapsConfig, index: int) -> MapSpec:
     """Map `index` of the set described by `p`, derived from (p.base_seed, index) alone."""
     rng = np.random.default_rng(np.random.SeedSequence([p.base_seed, index]))
-    landmarks = _place_landmarks(p, rng)
-    starts = _place_team(p, landmarks, rng)
+    deadline = time.monotonic() + SEARCH_SECONDS
+    landmarks = _place_landmarks(p, rng, deadline)
+    starts = _place_team(p, landmarks, rng, deadline)
     return MapSpec(index=index, seed=(p.base_seed, index), size=float(p.size),
                    boundary_band=float(p.boundary_band), landmark_radius=float(p.landmark_radius),
                    landmarks=landmarks, starts=starts)

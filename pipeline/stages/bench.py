@@ -202,6 +202,7 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
     from pipeline.agents.em import EMPlanner
     from pipeline.agents.gcn_dqn import DQN
     from pipeline.agents.training import GreedyPolicy, Trainer, dqn_params, net_params
+    from pipeline.methods import planner_params
 
     env = _bench_env(cfg, record=False)
     ready, _ = env.reset(seed=BENCH_SEED)
@@ -218,7 +219,8 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
     dqn = DQN(net_params(cfg), dqn_params(cfg), seed=0)
     learned = GreedyPolicy(dqn.q)
     methods = [("learned", learned), ("nearest", nf), ("random", RandomFrontier(0)),
-               ("cost_utility", CostUtility()), ("em", EMPlanner())]
+               ("cost_utility", CostUtility(**planner_params("cost_utility", cfg.planners))),
+               ("em", EMPlanner(**planner_params("em", cfg.planners)))]
     for name, pol in methods:
         times = []
         for _ in range(max(5, 5 * repeats)):
@@ -233,7 +235,7 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
         out.append((f"decision {name} (graph + choice), median", float(np.median(ms)), "ms",
                     target, f"p95 {np.percentile(ms, 95):.2f} ms"))
     obs = env.observe(0)
-    em = EMPlanner()
+    em = EMPlanner(**planner_params("em", cfg.planners))
     t_em = _median_time(lambda: em.choose(obs, env), max(3, repeats))
     t_rebuild = _median_time(lambda: rebuild_prediction(env, obs), 1)
     out.append((f"EM prediction, {len(obs.frontiers)} candidates", 1e3 * t_em, "ms", "", ""))

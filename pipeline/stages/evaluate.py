@@ -14,7 +14,8 @@ import pandas as pd
 from pipeline.agents.training import net_params, reward_params
 from pipeline.cache import Stage
 from pipeline.config import Config
-from pipeline.evaluation import grid, run_task
+from pipeline.evaluation import cells, grid, run_task
+from pipeline.methods import is_learned
 from pipeline.parallel import make_executor
 from pipeline.stages import maps as maps_stage
 
@@ -30,11 +31,20 @@ def map_set_configs(cfg: Config) -> dict:
     return out
 
 
+def needs_policy(cfg: Config) -> bool:
+    """Whether a learned method is anywhere in the grid (else no training is needed)."""
+    return any(is_learned(c[0]) for c in cells(cfg))
+
+
+def evaluate_inputs(cfg: Config) -> tuple[str, ...]:
+    return ("maps", "select") if needs_policy(cfg) else ("maps",)
+
+
 def run(cfg: Config, inputs: dict, out: Path) -> None:
     sets = {"main": maps_stage.load(inputs["maps"])}
     for ms in cfg.evaluate.map_sets:
         sets[ms.name] = maps_stage.load(inputs[f"maps:{ms.name}"])
-    weights = (Path(inputs["select"]) / "policy.pt").read_bytes()
+    weights = (Path(inputs["select"]) / "policy.pt").read_bytes() if "select" in inputs else None
     tasks = grid(cfg, sets, weights, reward_params(cfg), net_params(cfg))
     ev = cfg.evaluate
     executor = make_executor(ev.executor, ev.workers, ev.scheduler)
@@ -54,8 +64,8 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 
 
 STAGE = Stage(name="evaluate", area="results",
-              sections=("evaluate", "sim", "train.reward", "train.net"),
-              inputs=("maps", "select"),
+              sections=("evaluate", "planners", "sim", "train.reward", "train.net"),
+              inputs=evaluate_inputs,
               code=("stages/evaluate.py", "evaluation.py", "methods.py", "parallel.py", "agents",
                     "sim", "mapping", "noise.py"),
               run=run, variants=map_set_configs, exclude=EXECUTION_KEYS)

@@ -24,6 +24,7 @@ from pipeline.config import Config
 from pipeline.evaluation import grid, replay
 from pipeline.mapping.frontiers import TYPE_NAMES
 from pipeline.stages import maps as maps_stage
+from pipeline.stages.evaluate import needs_policy
 
 
 def _save(fig, out: Path, name: str, dpi: int) -> None:
@@ -51,8 +52,8 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     summary = pd.read_csv(tab / "summary.csv")
     decisions = pd.read_csv(tab / "decisions.csv")
     episodes = pd.read_csv(tab / "episodes.csv")
-    log = pd.read_csv(Path(inputs["train"]) / "train_log.csv")
-    weights = (Path(inputs["select"]) / "policy.pt").read_bytes()
+    trained = "train" in inputs
+    weights = (Path(inputs["select"]) / "policy.pt").read_bytes() if trained else None
     sets = {"main": maps_stage.load(inputs["maps"])}
     tasks = {t.episode_id: t for t in grid(cfg, sets | {k: [] for k in _extra_sets(cfg)},
                                            weights, reward_params(cfg), net_params(cfg))}
@@ -64,20 +65,25 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
         base = summary[(summary["team_size"] == cfg.sim.team_size) &
                        (summary["comm"].isin(["perfect", "none"])) &
                        (summary["map_set"] == "main")]
-        learned = episodes[(episodes["method"] == "learned") & (episodes["map_set"] == "main") &
-                           (episodes["team_size"] == cfg.sim.team_size) &
-                           (episodes["comm"] == "perfect")]
-        # Fig. 3: the map of robot 0 half-way through the learned episode on main map 0
-        eid = learned.sort_values(["map", "seed"])["episode_id"].iloc[0]
+        in_base = (episodes["map_set"] == "main") & (episodes["comm"] == "perfect") & \
+            (episodes["team_size"] == cfg.sim.team_size)
+        learned = episodes[in_base & (episodes["method"] == "learned")]
+        # Fig. 3: the map of robot 0 half-way through the learned episode on main map 0 (the
+        # first method's, when no policy was trained)
+        shown = learned if len(learned) else episodes[in_base & (episodes["method"] ==
+                                                                 cfg.evaluate.methods[0])]
+        eid = shown.sort_values(["map", "seed"])["episode_id"].iloc[0]
         n_dec = int((decisions["episode_id"] == eid).sum())
         snap = replay(tasks[eid], {n_dec // 2})[n_dec // 2]
         _save(plots.virtual_map_figure(snap.vm, snap.landmarks, snap.trajectories, snap.pose,
                                        snap.goal, title=f"virtual map, step {snap.step}"),
               out, "fig3_virtual_map", dpi)
-        # the curve's first/last windows as the train stage's evidence states them
-        gain = json.loads((Path(inputs["train"]) / "heldout.json").read_text())["curve"]
-        _save(plots.learning_curve(log, cfg.figures.smooth, gain), out, "fig4_learning_curve",
-              dpi)
+        if trained:
+            # the curve's first/last windows as the train stage's evidence states them
+            log = pd.read_csv(Path(inputs["train"]) / "train_log.csv")
+            gain = json.loads((Path(inputs["train"]) / "heldout.json").read_text())["curve"]
+            _save(plots.learning_curve(log, cfg.figures.smooth, gain), out,
+                  "fig4_learning_curve", dpi)
         base_ids = episodes[(episodes["team_size"] == cfg.sim.team_size) &
                             (episodes["comm"].isin(["perfect", "none"])) &
                             (episodes["map_set"] == "main")]["episode_id"]
@@ -115,13 +121,19 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 
 
 
+def figures_inputs(cfg: Config) -> tuple[str, ...]:
+    """Fig. 4 and the learned episodes need the trained policy; baselines alone do not."""
+    return ("maps", "train", "select", "tables") if needs_policy(cfg) else ("maps", "tables")
+
+
 def _extra_sets(cfg: Config) -> list[str]:
     return [m.name for m in cfg.evaluate.map_sets]
 
 
 STAGE = Stage(name="figures", area="results", sections=("figures", "sim", "evaluate",
+                                                        "planners",
                                                         "train.reward", "train.net"),
-              inputs=("maps", "train", "select", "tables"),
+              inputs=figures_inputs,
               code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py",
                     "methods.py", "agents", "sim", "mapping", "noise.py"),
               run=run, exclude=("evaluate.executor", "evaluate.workers", "evaluate.scheduler"),

@@ -14,6 +14,7 @@ there and ends with the same weights as an uninterrupted run.
 
 import json
 import os
+import shutil
 import warnings
 from pathlib import Path
 
@@ -75,11 +76,16 @@ def train(cfg: Config, work: Path, stop_after_episodes: int | None = None,
 def run(cfg: Config, inputs: dict, out: Path, work: Path) -> None:
     trainer = train(cfg, work)
     torch.save(trainer.dqn.q.state_dict(), out / "policy.pt")
-    (out / "snapshots").mkdir()
-    for p in sorted((work / "snapshots").glob("*.pt")):
-        os.replace(p, out / "snapshots" / p.name)
     pd.DataFrame(trainer.log).to_csv(out / "train_log.csv", index=False)
     (out / "heldout.json").write_text(json.dumps(evidence(cfg, trainer), indent=2) + "\n")
+    # the snapshots are linked, not moved: the work folder keeps them until the finished
+    # artifact is in place, so a kill in any phase resumes with every snapshot
+    (out / "snapshots").mkdir()
+    for p in sorted((work / "snapshots").glob("*.pt")):
+        try:
+            os.link(p, out / "snapshots" / p.name)
+        except OSError:
+            shutil.copyfile(p, out / "snapshots" / p.name)
 
 
 def evidence(cfg: Config, trainer: Trainer) -> dict:
