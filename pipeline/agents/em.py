@@ -70,7 +70,7 @@ def landmark_correction(P: np.ndarray, poses: np.ndarray, landmarks: np.ndarray,
     hx, hl = jacobians(np.repeat(poses, L, axis=0), np.tile(landmarks, (K, 1)))
     S = np.diag([sig_b ** 2, sig_r ** 2]) + hl @ np.tile(landmark_cov, (K, 1, 1)) @ \
         np.swapaxes(hl, 1, 2)
-    gain = np.einsum("nji,njk,nkm->nim", hx, np.linalg.inv(S), hx).reshape(K, L, 3, 3)
+    gain = (np.swapaxes(hx, 1, 2) @ _inv2(S) @ hx).reshape(K, L, 3, 3)
     info = np.linalg.inv(P) + np.einsum("kl,klij->kij", seen.astype(float), gain)
     out = np.linalg.inv(info)
     return np.where(seen.any(axis=1)[:, None, None], out, P)

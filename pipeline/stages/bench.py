@@ -158,7 +158,8 @@ def rows(cfg: Config) -> list[tuple[str, float, str, str, str]]:
 
 def rebuild_prediction(env, obs) -> np.ndarray:
     """The predecessor's way to predict each candidate's arrival covariance: a fresh iSAM2 over
-    all factors plus virtual odometry and landmark factors along the path, then Marginals."""
+    all factors plus virtual odometry and landmark factors at every waypoint of the path, then
+    Marginals."""
     import gtsam
 
     from pipeline.mapping.slam import landmark_key, pose_key
@@ -174,18 +175,19 @@ def rebuild_prediction(env, obs) -> np.ndarray:
         th = float(np.arctan2(d[1], d[0]))
         prev = pose_key(r, slam.n_poses[r] - 1)
         x = values.atPose2(prev)
+        lms = {j: values.atPoint2(landmark_key(j)) for j in slam.landmarks}
         for k in range(n):
             key = pose_key(r, slam.n_poses[r] + k)
             nxt = gtsam.Pose2(x.x() + np.cos(th), x.y() + np.sin(th), th)
-            graph.add(gtsam.BetweenFactorPose2(prev, key, x.between(nxt), slam.noise.odometry))
+            graph.add(gtsam.BetweenFactorPose2(prev, key, x.between(nxt),
+                                               slam.noise.odometry(1.0)))
             values.insert(key, nxt)
             prev, x = key, nxt
-        for j in slam.landmarks:
-            lk = landmark_key(j)
-            p = values.atPoint2(lk)
-            if np.hypot(p[0] - x.x(), p[1] - x.y()) <= env.cfg.sonar.max_range:
-                graph.add(gtsam.BearingRangeFactor2D(prev, lk, x.bearing(p), x.range(p),
-                                                     slam.noise.bearing_range))
+            # the landmarks in range of every waypoint, as the predecessor's EM does
+            for j, p in lms.items():
+                if np.hypot(p[0] - x.x(), p[1] - x.y()) <= env.cfg.sonar.max_range:
+                    graph.add(gtsam.BearingRangeFactor2D(prev, landmark_key(j), x.bearing(p),
+                                                         x.range(p), slam.noise.bearing_range))
         isam = gtsam.ISAM2()
         isam.update(graph, values)
         out.append(gtsam.Marginals(isam.getFactorsUnsafe(), isam.calculateEstimate())

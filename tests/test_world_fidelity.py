@@ -1,0 +1,226 @@
+"""The world as the authors simulate it: reward and success agree, the action mask acts,
+decisions.csv is consistent in one frame, the EM planner's path prediction, noise settings in the
+grid, and baselines that evaluate without training."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import methods
+from pipeline.agents.baselines import CostUtility, NearestFrontier, RandomFrontier
+from pipeline.agents.em import EMPlanner, landmark_correction, path_samples, predicted_map_gain
+from pipeline.cache import Pipeline
+from pipeline.config import load_config
+from pipeline.evaluation import grid, run_task
+from pipeline.mapping.frontiers import EXPLORATION, RENDEZVOUS, REVISIT, Frontiers, action_mask
+from pipeline.mapping.virtual_map import jacobians
+from pipeline.sim.episode import TeamEnv
+from pipeline.sim.reward import RewardParams, explored, reward
+from pipeline.sim.rollout import run_episode
+from pipeline.sim.world import generate_map
+from pipeline.stages import STAGES
+from pipeline.agents.training import net_params, reward_params
+
+
+# -- reward and success -----------------------------------------------------------------------
+RP = RewardParams(r_step=-1, r_end=-100, r_goal=300, r_incre=10, sigma_max=1.0, eta_min=0.85,
+                  alpha=-0.05, beta=0.02, delta_sigma_min=0.05)
+
+
+def test_reward_pays_the_goal_exactly_at_the_threshold():
+    assert explored(0.85, 0.85) and not explored(0.85 - 1e-12, 0.85)
+    assert reward(RP, 0, 0, 0, 0, 0.5, 0.5, 0.85) == pytest.approx(-1 + 300)
+    assert reward(RP, 0, 0, 0, 0, 0.5, 0.5, 0.849) == pytest.approx(-1)
+
+
+def test_an_episode_ending_exactly_at_eta_min_is_a_success_with_its_goal_reward():
+    """Run once to the step limit and note the team's exploration ratio at every check; pick a
+    value reached at a check; rerun with eta_min set to it: the episode ends explored at exactly
+    that ratio, counts as a success, and every robot's last transition pays r_goal."""
+    cfg = load_config("smoke", ["sim.episode.max_steps=80"])
+    world = generate_map(cfg.maps, 0)
+    rp = reward_params(cfg)
+    env = TeamEnv(world, dataclasses.replace(cfg.sim, episode=dataclasses.replace(
+        cfg.sim.episode, eta_min=1.0, sigma_max=1e9)))
+    seen = []
+    check = env._check_end
+
+    def spy():
+        check()
+        seen.append(env.exploration_ratio())
+
+    env._check_end = spy
+    run_episode(env, NearestFrontier(), seed=5, rp=rp)
+    rising = [b for a, b in zip(seen, seen[1:]) if b > a]
+    target = rising[len(rising) // 2]
+    sim = dataclasses.replace(cfg.sim, episode=dataclasses.replace(
+        cfg.sim.episode, eta_min=target, sigma_max=1e9))
+    env = TeamEnv(world, sim)
+    last = {}
+    s = run_episode(env, NearestFrontier(), seed=5, rp=dataclasses.replace(rp, eta_min=target,
+                                                                              sigma_max=1e9),
+                    on_transition=lambda t: last.__setitem__(t.robot, t.reward))
+    assert s.why == "explored" and s.eta == target
+    assert sorted(last) == list(range(env.n))
+    assert all(r > rp.r_goal - 50 for r in last.values()), last
+
+
+# -- action mask ------------------------------------------------------------------------------
+def test_action_mask_forbids_exploration_frontiers_a_teammate_is_heading_to():
+    xy = np.array([[10.0, 10.0], [15.0, 10.0], [20.0, 10.0], [10.0, 10.5]])
+    kind = np.array([EXPLORATION, EXPLORATION, EXPLORATION, RENDEZVOUS])
+    mask = action_mask(xy, kind, {1: np.array([10.0, 11.0]), 2: np.full(2, np.nan)}, 4.0)
+    np.testing.assert_array_equal(mask, [False, True, True, True])
+    # everything forbidden -> everything allowed (a decision always has a choice)
+    only = action_mask(xy[:1], kind[:1], {1: np.array([10.0, 11.0])}, 4.0)
+    np.testing.assert_array_equal(only, [True])
+
+
+def test_no_policy_picks_a_masked_frontier(paper_world, paper_cfg):
+    env = TeamEnv(paper_world, paper_cfg.sim)
+    env.reset(seed=0)
+    o = env.observe(0)
+    p = o.pose[:2]
+    fr = Frontiers(xy=np.array([p + [3.0, 0.0], p + [9.0, 0.0], p + [0.0, 6.0]]),
+                   kind=np.array([EXPLORATION, EXPLORATION, REVISIT]), owner=np.array([0, 1, 0]),
+                   cov=np.tile(np.eye(2), (3, 1, 1)), allowed=np.array([False, True, True]))
+    obs = dataclasses.replace(o, frontiers=fr)
+    assert NearestFrontier().choose(obs, env) == 1          # not the nearer, masked one
+    assert CostUtility().choose(obs, env) == 1
+    rnd = RandomFrontier(0)
+    rnd.reset(env)
+    assert {rnd.choose(obs, env) for _ in range(50)} == {1, 2}
+    assert EMPlanner(w_task=0, w_distance=0).choose(obs, env) != 0
+    # the graph carries the mask the frontiers computed
+    np.testing.assert_array_equal(o.graph.action_mask.numpy(), o.frontiers.allowed)
+
+
+def test_the_mask_acts_in_a_real_episode(paper_world, paper_cfg):
+    env = TeamEnv(paper_world, paper_cfg.sim)
+    ready, _ = env.reset(seed=0)
+    masked = 0
+    for _ in range(12):
+        goals = {}
+        for r in ready:
+            obs = env.observe(r)
+            masked += int((~obs.frontiers.allowed).sum())
+            goals[r] = obs.frontiers.xy[NearestFrontier().choose(obs, env)]
+        ready, term, trunc, _ = env.step(goals)
+        if term or trunc:
+            break
+    assert masked > 0
+
+
+# -- decisions.csv in one frame ---------------------------------------------------------------
+def test_nees_from_decisions_csv_is_within_a_chi2_band():
+    """The position NEES a user computes from decisions.csv (world-frame error against the
+    world-frame covariance) over many decisions has the mean of a chi-square with 2 degrees of
+    freedom: within [1, 3.5] (decisions of one episode are correlated, so the band is wider
+    than the 99.9 % band of independent draws, which the body-frame columns of old, mean
+    ~17, fall far outside)."""
+    cfg = load_config("smoke", ["sim.episode.max_steps=150", "evaluate.seeds=2",
+                                "evaluate.methods=[nearest,random]", "evaluate.sweeps=[]",
+                                "evaluate.map_sets=[]"])
+    sets = {"main": [generate_map(cfg.maps, k) for k in range(cfg.maps.count)]}
+    rows = [r for t in grid(cfg, sets, None, reward_params(cfg), net_params(cfg))
+            for r in run_task(t)[1]]
+    d = pd.DataFrame(rows)
+    assert len(d) >= 100
+    e = d[["ex", "ey"]].to_numpy()
+    C = np.stack([np.column_stack([d.cxx, d.cxy]), np.column_stack([d.cxy, d.cyy])], axis=1)
+    nees = np.einsum("ki,kij,kj->k", e, np.linalg.inv(C), e)
+    assert 1.0 <= nees.mean() <= 3.5, nees.mean()
+    # the covariance rotated back to the robot's body frame (with the estimated heading the
+    # file carries) gives the body-frame marginal; against it the errors are not consistent
+    th = d.theta_est.to_numpy()
+    c, s = np.cos(th), np.sin(th)
+    R = np.stack([np.column_stack([c, -s]), np.column_stack([s, c])], axis=1)
+    body = np.swapaxes(R, 1, 2) @ C @ R
+    nees_body = np.einsum("ki,kij,kj->k", e, np.linalg.inv(body), e)
+    assert abs(np.log(nees_body.mean() / nees.mean())) > abs(np.log(nees.mean() / 2.0)), \
+        (nees.mean(), nees_body.mean())
+
+
+# -- the EM planner ---------------------------------------------------------------------------
+def test_landmark_correction_matches_a_loop_over_poses_and_landmarks():
+    rng = np.random.default_rng(0)
+    K, L = 4, 6
+    A = rng.normal(size=(K, 3, 3))
+    P = A @ np.swapaxes(A, 1, 2) * 0.1 + np.eye(3) * 0.01
+    poses = np.column_stack([rng.uniform(0, 10, (K, 2)), rng.uniform(-3, 3, K)])
+    lms = rng.uniform(0, 10, (L, 2))
+    B = rng.normal(size=(L, 2, 2))
+    lcov = B @ np.swapaxes(B, 1, 2) * 0.01
+    out = landmark_correction(P, poses, lms, lcov, 6.0, 0.004, 0.001)
+    R = np.diag([0.004 ** 2, 0.001 ** 2])
+    for k in range(K):
+        info = np.linalg.inv(P[k])
+        for j in range(L):
+            d = np.linalg.norm(lms[j] - poses[k, :2])
+            if 0.5 < d <= 6.0:
+                hx, hl = jacobians(poses[k], lms[j:j + 1])
+                S = R + hl[0] @ lcov[j] @ hl[0].T
+                info = info + hx[0].T @ np.linalg.inv(S) @ hx[0]
+        np.testing.assert_allclose(out[k], np.linalg.inv(info), rtol=1e-9, atol=1e-12)
+
+
+def test_em_counts_the_cells_along_the_way(paper_world, paper_cfg):
+    """Two goals at the same distance: the path to one crosses never-observed cells, the path to
+    the other cells already mapped precisely. Only the cells on the way differ, and the first
+    path gains more certainty (a goal-only prediction could not tell them apart)."""
+    env = TeamEnv(paper_world, paper_cfg.sim)
+    env.reset(seed=0)
+    vm = env.maps[0]
+    start = np.array([40.0, 40.0, 0.0])
+    goals = np.array([[40.0, 60.0], [40.0, 20.0]])
+    vm.info[:] = vm.prior_info
+    for j in range(1, 20):   # cells south of the start: mapped
+        vm.info[vm.cells_in_range(np.array([40.0, 40.0 - j]))] = np.eye(2) * 1e4
+    for g in goals:          # the surroundings of both goals alike
+        vm.info[vm.cells_in_range(g)] = np.eye(2) * 1e4
+    xy, valid, along, heading, dist = path_samples(start, goals, 5.0)
+    P = np.tile(np.diag([0.01, 0.01, 1e-4]), (2, xy.shape[1], 1, 1))
+    gain = predicted_map_gain(vm, xy, valid, heading, P, 0.004, 0.001)
+    assert gain[0] < gain[1] - 10.0, gain
+    assert (dist == 20.0).all() and valid.sum(axis=1).tolist() == [4, 4]
+
+
+def test_planner_constants_come_from_the_config():
+    cfg = load_config("paper", ["planners.em.w_task=7", "planners.cost_utility.w_task=3"])
+    em = methods.build("em", params=methods.planner_params("em", cfg.planners))
+    cu = methods.build("cost_utility",
+                       params=methods.planner_params("cost_utility", cfg.planners))
+    assert (em.w_t, em.w_d, em.path_step) == (7.0, 10.0, 5.0) and cu.w_t == 3.0
+    assert methods.planner_params("nearest", cfg.planners) == {}
+
+
+# -- the grid ---------------------------------------------------------------------------------
+def test_noise_settings_enter_the_grid_paired():
+    cfg = load_config("paper")
+    sets = {"main": [generate_map(cfg.maps, 0)], "small": [], "large": []}
+    tasks = grid(cfg, sets, b"", reward_params(cfg), net_params(cfg))
+    harsh = [t for t in tasks if t.noise_name == "harsh"]
+    paper = [t for t in tasks if t.noise_name == "paper" and t.method == "nearest"
+             and t.team_size == 3 and t.comm.name == "perfect"]
+    assert {t.method for t in harsh} == {"learned", "nearest", "em"}
+    assert harsh[0].episode_seed == paper[0].episode_seed
+    assert harsh[0].episode_id.endswith("|harsh") and len({t.episode_id for t in tasks}) == \
+        len(tasks)
+    from pipeline.evaluation import _sim_for
+    sim = _sim_for(harsh[0])
+    assert (sim.noise.per_bound, sim.noise.clip, sim.noise.translation) == \
+        (1.0, False, "isotropic")
+    assert _sim_for(paper[0]).noise == cfg.sim.noise
+
+
+def test_baselines_alone_need_no_training(tmp_path):
+    pipe = Pipeline(STAGES, root=Path(tmp_path))
+    base = load_config("paper", ["evaluate.methods=[nearest,em]", "evaluate.sweeps=[]",
+                                 "evaluate.map_sets=[]"])
+    for stage in ("evaluate", "tables", "figures"):
+        assert not {"train", "select"} & set(pipe.upstream(stage, base)), stage
+    full = load_config("paper")
+    assert {"train", "select"} <= set(pipe.upstream("evaluate", full))
