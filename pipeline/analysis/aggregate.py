@@ -13,7 +13,7 @@ METRICS = ("exploration_ratio", "rmse_pose", "rmse_landmark", "distance_total", 
            "success_rate", "decision_ms")
 HIGHER_IS_BETTER = {"exploration_ratio": True, "success_rate": True, "rmse_pose": False,
                     "rmse_landmark": False, "distance_total": False, "distance_max": False,
-                    "decision_ms": False}
+                    "decision_ms": False, "return_mean": True}
 CELL = ["method", "team_size", "comm", "map_set", "noise"]
 # The base cell's communication: perfect, or none for the methods that run without it.
 BASE_COMMS = ("perfect", "none")
@@ -125,3 +125,42 @@ def metrics_json(summary: pd.DataFrame, team_size: int) -> dict:
 def _num(v) -> float | None:
     v = float(v)
     return round(v, 10) if np.isfinite(v) else None
+
+
+PAIRED_METRICS = ("exploration_ratio", "success_rate", "rmse_pose", "rmse_landmark",
+                  "distance_total", "return_mean")
+
+
+def paired_differences(episodes: pd.DataFrame, seed: int = 0, n_resamples: int = 2000,
+                       metrics=PAIRED_METRICS) -> pd.DataFrame:
+    """For every ordered pair of methods (a, b) of each cell (team size x comm x map set x
+    noise), the mean over the episodes both ran (same map and seed) of metric(a) - metric(b),
+    its stratified bootstrap 95 % interval, and the probability of improvement of a over b."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    keys = ["team_size", "comm", "map_set", "noise"]
+    data = episodes.assign(success_rate=episodes["success"].astype(float))
+    for key, g in data.groupby(keys, sort=True):
+        names = sorted(g["method"].unique())
+        wide = {m: g[g["method"] == m].set_index(["map", "seed"]) for m in names}
+        for a in names:
+            for b in names:
+                if a == b:
+                    continue
+                both = wide[a].index.intersection(wide[b].index)
+                for metric in metrics:
+                    if metric not in g:
+                        continue
+                    d = (wide[a].loc[both, metric].astype(float) -
+                         wide[b].loc[both, metric].astype(float)).dropna()
+                    maps = d.index.get_level_values("map").to_numpy()
+                    lo, hi = stratified_bootstrap_ci(d.to_numpy(), maps, rng, n_resamples)
+                    better = HIGHER_IS_BETTER.get(metric, True)
+                    rows.append({**dict(zip(keys, key)), "method": a, "baseline": b,
+                                 "metric": metric, "n": len(d),
+                                 "mean_diff": float(d.mean()) if len(d) else float("nan"),
+                                 "ci_lo": lo, "ci_hi": hi,
+                                 "p_improvement": probability_of_improvement(
+                                     wide[a].loc[both].reset_index(),
+                                     wide[b].loc[both].reset_index(), metric, better)})
+    return pd.DataFrame(rows)

@@ -2,7 +2,9 @@
 
 Writes summary.csv (one row per cell x metric: n, failures, mean, std, IQM, 95 % interval),
 summary.md and summary.tex (the headline view), improvement.csv (probability that the learned
-policy improves on each baseline), metrics.json (the contract's flat metrics of the base cell),
+policy improves on each baseline), paired.csv (every pair of methods of a cell: the paired mean
+difference of each metric over the episodes both ran, its interval and the probability of
+improvement), metrics.json (the contract's flat metrics of the base cell),
 and copies of episodes.csv and decisions.csv. Published to results/<config>/.
 """
 
@@ -12,7 +14,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.analysis.aggregate import CELL, improvement_table, metrics_json, summarise
+from pipeline.analysis.aggregate import (CELL, improvement_table, metrics_json,
+                                         paired_differences, summarise)
 from pipeline.cache import Stage
 from pipeline.config import Config
 
@@ -38,6 +41,8 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     (out / "summary.md").write_text(markdown(head))
     (out / "summary.tex").write_text(head.to_latex(index=False, escape=True))
     improvement_table(episodes).to_csv(out / "improvement.csv", index=False)
+    paired_differences(episodes, seed=cfg.tables.seed, n_resamples=cfg.tables.bootstrap).to_csv(
+        out / "paired.csv", index=False)
     metrics = metrics_json(summary, cfg.sim.team_size)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
     for f in ("episodes.csv", "decisions.csv"):
