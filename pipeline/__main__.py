@@ -1,10 +1,15 @@
 """`python -m pipeline STAGE [--config NAME] [key=value ...]`.
 
-Exit codes: 0 done, 1 a stage failed, 2 bad command line or config (one line on stderr).
+Exit codes: 0 done, 1 a stage failed, 2 bad command line, config or cached artifact (one line on
+stderr), 130 interrupted (SIGINT), 143 terminated (SIGTERM). An interrupted stage removes its
+temporary folder and ends its workers; what it had finished stays cached.
 """
 
 import argparse
+import errno
+import os
 import shutil
+import signal
 import sys
 from pathlib import Path
 
@@ -27,7 +32,33 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every stage cleans up as on Ctrl-C."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("interrupted: stopped; finished stages stay cached, the rest was removed",
+              file=sys.stderr)
+        return 130
+    except Terminated:
+        print("terminated: stopped; finished stages stay cached, the rest was removed",
+              file=sys.stderr)
+        return 143
+    except BrokenPipeError:
+        # the reader went away (e.g. `| head`): nothing more to say, and nowhere to say it
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+def _main(argv: list[str] | None = None) -> int:
     args = _parser().parse_intermixed_args(argv)
     try:
         cfg = load_config(args.config, args.overrides)
@@ -35,10 +66,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"config error: {err}", file=sys.stderr)
         return 2
 
-    from pipeline.cache import Pipeline
+    from pipeline.cache import CacheError, Pipeline
+    from pipeline.sim.world import MapGenerationError
     from pipeline.stages import STAGES
+    from pipeline.stages.maps import MapsFileError
 
     pipe = Pipeline(STAGES, root=Path.cwd())
+    try:
+        code = _run(args, cfg, pipe)
+        sys.stdout.flush()
+        return code
+    except CacheError as err:
+        print(f"cache error: {err}", file=sys.stderr)
+        return 2
+    except (MapGenerationError, MapsFileError) as err:
+        print(f"maps error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.errno not in (errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC):
+            raise
+        print(f"cannot write {err.filename or 'the results'}: {err.strerror} (run where the "
+              f"repository's data/ and results/ can be written)", file=sys.stderr)
+        return 1
+
+
+def _run(args, cfg, pipe) -> int:
+    from pipeline.stages import STAGES
+
     if args.command == "status":
         print(f"config {cfg.name}")
         for name, key, cached, folder in pipe.status(cfg):
@@ -53,12 +107,8 @@ def main(argv: list[str] | None = None) -> int:
         return bench.main(cfg)
     if args.command == "all":
         targets = [list(STAGES)[-1]]  # the last stage needs every other one
-    elif args.command in STAGES:
-        targets = [args.command]
     else:
-        print(f"'{args.command}' is not built yet; available: {', '.join(STAGES)}, all, status",
-              file=sys.stderr)
-        return 2
+        targets = [args.command]
     for t in targets:
         pipe.ensure(t, cfg)
     if cfg.figures.docs and "figures" in {n for t in targets for n in pipe.upstream(t, cfg)}:

@@ -7,7 +7,15 @@ stage's config leaves upstream keys untouched.
 
 A stage run writes into `<root>/<area>/<stage>/.tmp-<key>-<pid>-<nonce>/` and renames that folder to
 `<key>/` only once `manifest.json` is in it, so an interrupted run never leaves a folder that looks
-finished. If two runs race on one key, the first rename wins and the loser discards its copy.
+finished. If two runs race on one key, the first rename wins and the loser discards its copy. A
+`<key>/` folder without a manifest (left by hand or by an older version) is removed before the
+stage runs again.
+
+The manifest holds the SHA-256 of every file of the artifact (as DVC does). Before an artifact is
+served from the cache or read by a later stage, its files are checked against it, once per run
+and artifact: a file edited, cut short or missing stops the run with one line naming it
+(`CacheError`; remove the folder to rebuild that stage). Manifests written before hashes were
+recorded are served unverified.
 """
 
 import hashlib
@@ -28,6 +36,10 @@ PACKAGE_ROOT = Path(__file__).resolve().parent
 LIBRARIES = ("gtsam", "numpy", "scipy", "pandas", "torch", "torch_geometric", "omegaconf",
              "matplotlib")
 KEY_LENGTH = 16
+
+
+class CacheError(RuntimeError):
+    """A cached artifact does not match its manifest: the message names the file, one line."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +104,7 @@ class Pipeline:
         self.stages = stages
         self.root = Path(root)
         self.code_root = code_root or PACKAGE_ROOT
+        self._verified: set[Path] = set()   # artifact folders checked in this run
 
     # -- keys ------------------------------------------------------------------------------------
     def key_material(self, name: str, cfg: Config) -> dict:
@@ -135,7 +148,31 @@ class Pipeline:
         folders = {i: self.folder(i, cfg) for i in self.inputs_of(name, cfg)}
         for label, (stage, vcfg) in self._variants(name, cfg).items():
             folders[label] = self.folder(stage, vcfg)
+        for folder in folders.values():
+            self.verify(folder)
         return folders
+
+    def verify(self, folder: Path) -> None:
+        """Check the files of a finished artifact against the hashes of its manifest."""
+        folder = Path(folder)
+        if folder in self._verified:
+            return
+        manifest = folder / "manifest.json"
+        try:
+            recorded = json.loads(manifest.read_text()).get("files")
+        except (OSError, ValueError) as err:
+            raise CacheError(f"{self._shown(manifest)}: unreadable manifest ({err}); remove "
+                             f"{self._shown(folder)} to rebuild it") from None
+        if recorded is not None:
+            actual = file_hashes(folder)
+            for rel in sorted(set(recorded) | set(actual)):
+                if recorded.get(rel) != actual.get(rel):
+                    what = "is missing" if rel not in actual else (
+                        "is not in its manifest" if rel not in recorded else
+                        "differs from its manifest (edited or cut short)")
+                    raise CacheError(f"{self._shown(folder / rel)}: {what}; remove "
+                                     f"{self._shown(folder)} to rebuild it")
+        self._verified.add(folder)
 
     def key(self, name: str, cfg: Config) -> str:
         return _hash(self.key_material(name, cfg))[:KEY_LENGTH]
@@ -189,11 +226,15 @@ class Pipeline:
     def _ensure_one(self, name: str, cfg: Config, log) -> Path:
         final = self.folder(name, cfg)
         if (final / "manifest.json").is_file():
+            self.verify(final)
             log(f"{name}: cached, {self._shown(final)}")
             return final
         st = self.stages[name]
         final.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_tmp(final.parent)
+        if final.exists():  # no manifest: never finished, so nothing in it can be trusted
+            log(f"{name}: removing {self._shown(final)}, which has no manifest")
+            shutil.rmtree(final)
         tmp = final.parent / f".tmp-{final.name}-{os.getpid()}-{secrets.token_hex(4)}"
         tmp.mkdir()
         started = time.time()
@@ -218,6 +259,7 @@ class Pipeline:
                 "python": sys.version.split()[0],
                 "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
                 "seconds": round(time.time() - started, 3),
+                "files": file_hashes(tmp),
             }
             (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
             try:
@@ -249,6 +291,19 @@ class Pipeline:
                             self.folder(stage, vcfg)))
             out.append((n, self.key(n, cfg), self.is_cached(n, cfg), self.folder(n, cfg)))
         return out
+
+
+def file_hashes(folder: Path) -> dict[str, str]:
+    """SHA-256 of every file under `folder` but its manifest, by relative path."""
+    out = {}
+    for p in sorted(Path(folder).rglob("*")):
+        if p.is_file() and p.name != "manifest.json":
+            h = hashlib.sha256()
+            with open(p, "rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+            out[p.relative_to(folder).as_posix()] = h.hexdigest()
+    return out
 
 
 def _remove_stale_tmp(parent: Path) -> None:

@@ -44,15 +44,15 @@ class MapsConfig:
     # Map k is generated from SeedSequence([base_seed, k]) alone, so it does not depend on `count`.
     base_seed: int = spec(20240, ge=0)
     # Side of the square mission area, m (paper: 80 m x 80 m).
-    size: float = spec(80.0, gt=0.0)
+    size: float = spec(80.0, ge=1.0, le=10_000.0)
     # Landmarks per map (paper: 20). Each is a point feature and a round obstacle.
-    landmarks: int = spec(20, ge=0)
+    landmarks: int = spec(20, ge=0, le=100_000)
     # Obstacle radius of a landmark, m. Our choice: a pillar-sized 0.5 m keeps the APF planner's
     # repulsion local while still forcing detours.
-    landmark_radius: float = spec(0.5, gt=0.0)
+    landmark_radius: float = spec(0.5, ge=0.01, le=100.0)
     # Minimum distance between landmark centres, m. Our choice: 5 m leaves >= 4 m of free gap
     # between obstacles, wide enough for the APF planner to pass between two of them.
-    min_spacing: float = spec(5.0, gt=0.0)
+    min_spacing: float = spec(5.0, ge=0.05, le=1_000.0)
     # Width of the band along the walls that holds no landmark, no robot start and (later) no
     # frontier, m. Our choice: 4 m, two 2 m virtual-map cells (the paper forbids boundary cells).
     boundary_band: float = spec(4.0, ge=0.0)
@@ -61,13 +61,13 @@ class MapsConfig:
     robots: int = spec(3, ge=1, le=8)
     # Largest distance between any two starting robots, m: the sonar range (7.5 m) so that every
     # pair observes each other for SLAM initialisation, as the paper requires.
-    start_max_distance: float = spec(7.5, gt=0.0)
+    start_max_distance: float = spec(7.5, gt=0.0, le=1_000.0)
     # Smallest distance between two starting robots, m (our choice: room to turn without colliding).
-    start_min_distance: float = spec(2.0, ge=0.0)
+    start_min_distance: float = spec(2.0, ge=0.0, le=1_000.0)
     # Free space kept between a robot's start and any landmark surface, m (our choice).
-    start_clearance: float = spec(1.5, ge=0.0)
+    start_clearance: float = spec(1.5, ge=0.0, le=1_000.0)
     # Rejection-sampling attempts before generation gives up with a clear error.
-    max_tries: int = spec(20_000, ge=1)
+    max_tries: int = spec(20_000, ge=1, le=10_000_000)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -189,7 +189,7 @@ class EpisodeConfig:
 @dataclass
 class MappingConfig:
     # Virtual-map cell side, m (predecessor: 2 m).
-    cell: float = spec(2.0, gt=0.0)
+    cell: float = spec(2.0, ge=0.1, le=100.0)
     # Prior sigma of a never-observed virtual landmark, m (predecessor: 1.2 m).
     prior_sigma: float = spec(1.2, gt=0.0)
     # A keyframe's covariance trace must move by this fraction since it was folded in before the
@@ -464,7 +464,7 @@ class EvaluateConfig:
     # "local" process pool of `workers` (0 = one per core), or "dask" on the cluster at
     # `scheduler` (needs the optional `distributed` package). Results do not depend on either.
     executor: str = spec("local", choices=("local", "dask"))
-    workers: int = spec(0, ge=0)
+    workers: int = spec(0, ge=0, le=256)
     scheduler: str = ""
     # Exit non-zero when any episode failed (the failures are recorded either way).
     strict: bool = False
@@ -476,7 +476,7 @@ class EvaluateConfig:
 @dataclass
 class TablesConfig:
     # Bootstrap resamples for the 95 % intervals, and the seed of their generator.
-    bootstrap: int = spec(2000, ge=100)
+    bootstrap: int = spec(2000, ge=100, le=1_000_000)
     seed: int = spec(0, ge=0)
 
 
@@ -608,6 +608,14 @@ def _check_placeable(key: str, count: int, usable: float, spacing: float) -> Non
                           f"in a {usable:g} m square; allowed at most {cap}")
 
 
+# The largest smallest distance between n points of a planar set of diameter 1 (n <= 8): 1, 1,
+# 1/sqrt(2) (square), 1/golden ratio (pentagon), 1/(2 sin 72 deg), 1/2, 0.4450 (Bateman-Erdos
+# and Bateman's n = 8 value). n starts pairwise within start_max_distance are at most this
+# times start_max_distance apart.
+SPREAD_RATIO = {1: 1.0, 2: 1.0, 3: 1.0, 4: 1 / math.sqrt(2), 5: 2 / (1 + math.sqrt(5)),
+                6: 1 / (2 * math.sin(math.radians(72))), 7: 0.5, 8: 0.4450}
+
+
 def _check_consistency(cfg: Config) -> None:
     """Checks that span several keys: things that cannot be placed or cannot work together."""
     m = cfg.maps
@@ -637,6 +645,14 @@ def _check_consistency(cfg: Config) -> None:
         raise ConfigError(f"sim.mapping.cell = {cfg.sim.mapping.cell}: must divide maps.size "
                           f"= {m.size}")
     ev = cfg.evaluate
+    if not ev.methods:
+        raise ConfigError("evaluate.methods = []: name at least one method of "
+                          "pipeline/methods.py (the base cell of the grid)")
+    for i, sw in enumerate(ev.sweeps):
+        for label in ("methods", "team_sizes", "comms", "map_sets", "noises"):
+            if not getattr(sw, label):
+                raise ConfigError(f"evaluate.sweeps[{i}].{label} = []: a sweep needs at "
+                                  f"least one value of each list")
     from pipeline.methods import POLICIES
     for key, names in [("evaluate.methods", ev.methods)] + [
             (f"evaluate.sweeps[{i}].methods", sw.methods) for i, sw in enumerate(ev.sweeps)]:
@@ -680,22 +696,46 @@ def _check_consistency(cfg: Config) -> None:
     if m.robots > 1 and m.start_min_distance >= m.start_max_distance:
         raise ConfigError(f"maps.start_min_distance = {m.start_min_distance}: must be < "
                           f"maps.start_max_distance = {m.start_max_distance}")
+    ratio = SPREAD_RATIO.get(m.robots, 0.0)
+    if m.robots > 1 and m.start_min_distance > ratio * m.start_max_distance:
+        raise ConfigError(f"maps.start_min_distance = {m.start_min_distance}: {m.robots} robots "
+                          f"pairwise within maps.start_max_distance = {m.start_max_distance} m "
+                          f"can be at most {ratio * m.start_max_distance:.3g} m apart")
+
+
+def _apply_indexed(merged, key: str, value: str) -> None:
+    head, _, rest = key.partition("[")
+    index, _, tail = rest.partition("]")
+    node = OmegaConf.select(merged, head)
+    if not OmegaConf.is_list(node) or not index.isdigit():
+        raise ConfigError(f"{key}: '{head}' is not a list of sections; write {head}=<value>")
+    if int(index) >= len(node):
+        raise ConfigError(f"{key}: {head} has {len(node)} entries (indices 0-{len(node) - 1})")
+    parsed = OmegaConf.from_dotlist([f"v={value}"]).v
+    OmegaConf.update(merged, key, parsed, merge=True)
 
 
 def load_config(name: str, overrides: list[str] | tuple[str, ...] = ()) -> Config:
     """The validated config `name` (a file in pipeline/conf/) with dotted overrides applied."""
-    path = CONF_DIR / f"{name}.yaml"
-    if not path.is_file():
+    if name not in available_configs():
         raise ConfigError(f"--config {name}: no such config; available: "
-                          f"{', '.join(available_configs())}")
+                          f"{', '.join(available_configs())} (a name in pipeline/conf/, "
+                          f"not a path)")
+    path = CONF_DIR / f"{name}.yaml"
     for item in overrides:
         if "=" not in item or item.startswith("="):
             raise ConfigError(f"{item}: overrides are written key=value, e.g. maps.count=5")
+    plain = [o for o in overrides if "[" not in o.split("=", 1)[0]]
+    indexed = [o for o in overrides if "[" in o.split("=", 1)[0]]
     try:
         merged = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(path),
-                                 OmegaConf.from_dotlist(list(overrides)))
+                                 OmegaConf.from_dotlist(plain))
+        for item in indexed:      # an element of a list of sections: evaluate.sweeps[0].methods
+            _apply_indexed(merged, *item.split("=", 1))
         merged.name = name
         cfg = OmegaConf.to_object(merged)
+    except ConfigError:
+        raise
     except OmegaConfBaseException as err:
         raise ConfigError(_omegaconf_message(err)) from None
     except Exception as err:  # YAML syntax errors and the like

@@ -2,10 +2,17 @@
 
 `executor.map(fn, items, progress=...)` returns `[fn(x) for x in items]` in the order of `items`,
 whatever order the work finished in, so results never depend on the executor or worker count.
+
+Local workers never outlive the run: an interrupt (SIGINT, SIGTERM, any exception) cancels what is
+queued and terminates the workers before it propagates, and each worker asks the kernel to end it
+when its parent dies (Linux `PR_SET_PDEATHSIG`), so even a SIGKILL of the parent leaves no
+orphan. A worker also checks, between tasks, that its parent is still alive.
 """
 
+import ctypes
 import multiprocessing as mp
 import os
+import signal
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from tqdm import tqdm
@@ -28,13 +35,50 @@ class LocalExecutor:
             bar.close()
             return out
         out = [None] * len(items)
-        with ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
+        pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
+                                   initializer=_die_with_parent, initargs=(os.getpid(),))
+        try:
+            futures = {pool.submit(_guarded, fn, x): i for i, x in enumerate(items)}
             for f in as_completed(futures):
                 out[futures[f]] = f.result()
                 bar.update()
-        bar.close()
+        except BaseException:
+            _terminate(pool)
+            raise
+        finally:
+            bar.close()
+        pool.shutdown(wait=True)
         return out
+
+
+_PARENT = None
+
+
+def _die_with_parent(parent: int) -> None:
+    """Worker initializer: the kernel sends SIGTERM when the parent dies; Ctrl-C in the
+    terminal is the parent's to handle."""
+    global _PARENT
+    _PARENT = parent
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: the check in _guarded still ends an orphan between tasks
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _guarded(fn, x):
+    if _PARENT is not None and os.getppid() != _PARENT:
+        os._exit(1)
+    return fn(x)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    for p in list(getattr(pool, "_processes", {}).values()):
+        if p.is_alive():
+            p.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 class DaskExecutor:

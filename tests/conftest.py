@@ -1,4 +1,5 @@
 import dataclasses
+import warnings
 
 import pytest
 
@@ -25,3 +26,18 @@ def noise_with(**kw):
 def sim_with(sim, **episode):
     """A SimConfig with episode fields replaced (e.g. sigma_max=1e9 to run to the step limit)."""
     return dataclasses.replace(sim, episode=dataclasses.replace(sim.episode, **episode))
+
+
+@pytest.fixture(scope="session")
+def smoke_outputs(tmp_path_factory):
+    """The smoke pipeline end to end (the end-to-end test), in a fresh root; tests that change
+    files copy it first."""
+    from pipeline.cache import Pipeline
+    from pipeline.stages import STAGES
+    root = tmp_path_factory.mktemp("smoke")
+    cfg = load_config("smoke")
+    pipe = Pipeline(STAGES, root=root)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        pipe.ensure("figures", cfg, log=lambda s: None)
+    return root, cfg

@@ -1,7 +1,6 @@
 """Aggregation against hand-computed values, the diff, and every figure from smoke outputs."""
 
 import json
-import warnings
 
 import numpy as np
 import pandas as pd
@@ -103,26 +102,11 @@ def test_diff_flags_a_known_change_only():
     assert [r["key"] for r in added if r["flagged"]] == ["em/rmse_pose"]
 
 
-@pytest.fixture(scope="module")
-def smoke_outputs(tmp_path_factory):
-    """The smoke pipeline end to end (the end-to-end test), in a fresh root."""
-    from pipeline.cache import Pipeline
-    from pipeline.config import load_config
-    from pipeline.stages import STAGES
-    root = tmp_path_factory.mktemp("smoke")
-    cfg = load_config("smoke")
-    pipe = Pipeline(STAGES, root=root)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", UserWarning)
-        pipe.ensure("figures", cfg, log=lambda s: None)
-    return root, cfg
-
-
 def test_smoke_pipeline_end_to_end(smoke_outputs):
     root, cfg = smoke_outputs
     res = root / "results" / "smoke"
     for f in ("summary.csv", "summary.md", "summary.tex", "episodes.csv", "decisions.csv",
-              "metrics.json", "improvement.csv"):
+              "metrics.json", "improvement.csv", "paired.csv"):
         assert (res / f).is_file(), f
     eps = pd.read_csv(res / "episodes.csv")
     for col in ("method", "map", "seed", "team_size", "comm", "exploration_ratio", "rmse_pose",

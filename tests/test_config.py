@@ -32,7 +32,7 @@ def test_override_applies():
     ("maps.count=abc", "maps.count:"),
     ("maps.cont=3", "maps.cont: unknown key; allowed keys in 'maps': count"),
     ("nosuch.key=3", "nosuch: unknown key"),
-    ("maps.landmark_radius=0", "maps.landmark_radius = 0.0: allowed values are > 0.0"),
+    ("maps.landmark_radius=0", "maps.landmark_radius = 0.0: allowed values are >= 0.01"),
     ("maps.landmarks=5000", "maps.landmarks = 5000: cannot be placed"),
     ("maps.boundary_band=45", "maps.boundary_band = 45.0: must be < maps.size / 2"),
     ("maps.min_spacing=0.9", "maps.min_spacing = 0.9: must exceed twice"),

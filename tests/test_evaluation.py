@@ -1,7 +1,5 @@
 """Evaluation: paired episodes, baseline behaviour, failures as rows, executors agree."""
 
-import dataclasses
-
 import numpy as np
 import pandas as pd
 import pytest

@@ -34,8 +34,16 @@ def reference_at(root: Path, rev: str, name: str) -> dict:
     return json.loads(text)
 
 
+def resolve(root: Path, rev: str) -> str:
+    """The commit `rev` names, or a one-line exit when it names none."""
+    try:
+        return _git("rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}", cwd=root).strip()
+    except (subprocess.CalledProcessError, OSError):
+        raise SystemExit(f"diff: --base {rev}: not a commit of this repository") from None
+
+
 def metrics_at(root: Path, rev: str, cfg: Config, overrides: list[str]) -> dict:
-    sha = _git("rev-parse", "--verify", f"{rev}^{{commit}}", cwd=root).strip()
+    sha = resolve(root, rev)
     wt = root / ".cache" / "diff" / sha
     if not wt.exists():
         wt.parent.mkdir(parents=True, exist_ok=True)
@@ -56,10 +64,14 @@ def metrics_at(root: Path, rev: str, cfg: Config, overrides: list[str]) -> dict:
 def main(cfg: Config, pipe, base: str, reference: bool, check: bool,
          overrides: list[str]) -> int:
     root = pipe.root
+    # BASE first: a mistyped one must not cost a whole pipeline run
+    old = reference_at(root, base, cfg.name) if reference else None
+    if not reference:
+        resolve(root, base)
     pipe.ensure("tables", cfg, log=lambda s: print(s, file=sys.stderr))
     new = json.loads((root / "results" / cfg.name / "metrics.json").read_text())
-    old = reference_at(root, base, cfg.name) if reference else \
-        metrics_at(root, base, cfg, overrides)
+    if old is None:
+        old = metrics_at(root, base, cfg, overrides)
     rows = compare(old, new, tolerance(cfg))
     source = f"results/reference/{cfg.name}.json at {base}" if reference else f"{base}"
     print(f"metrics of config {cfg.name}: {source} (old) vs working tree (new)")
