@@ -132,7 +132,8 @@ def _place_team(p: MapsConfig, landmarks: np.ndarray, rng: np.random.Generator,
     raise MapGenerationError(
         f"maps.robots = {p.robots}: could not place them pairwise {p.start_min_distance}-"
         f"{p.start_max_distance} m apart and {keep_out} m clear of landmarks in {draws} draws; "
-        f"lower maps.robots or maps.start_min_distance, or raise maps.start_max_distance")
+        f"lower maps.robots, maps.start_min_distance or maps.start_clearance, or raise "
+        f"maps.start_max_distance")
 
 
 def generate_map(p: MapsConfig, index: int) -> MapSpec:
