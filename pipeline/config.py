@@ -198,7 +198,7 @@ class MappingConfig:
     refresh_rtol: float = spec(0.1, ge=0.0)
     # Every k-th pose of a robot is a keyframe: it feeds the covariance layer and enters the
     # exploration graph as a historical pose (every pose feeds the occupancy layer). Ours: 5,
-    # chosen by measurement (README, "Keyframes"): graph and covariances stay within budget
+    # chosen by measurement (docs/modelling.md, "Keyframes"): graph and covariances stay within budget
     # late in an episode, and a 7.5 m sensor still sees each cell from several keyframes.
     keyframe_every: int = spec(5, ge=1)
 
@@ -281,7 +281,7 @@ class DQNConfig:
     lr: float = spec(5e-4, gt=0.0)
     # The learning rate falls linearly from lr to lr * lr_end_fraction over the training
     # decisions (1 = constant). Ours: 0.1. With a constant rate the greedy policy of the
-    # paper-config run peaked mid-training and drifted down (README, "Training budget").
+    # paper-config run peaked mid-training and drifted down (docs/training.md).
     lr_end_fraction: float = spec(0.1, gt=0.0, le=1.0)
     # Decisions per stored transition: targets sum n rewards, then bootstrap with gamma^n.
     # Ours: 3, so the -100 of a sigma_max failure reaches the decisions that led to it in one
@@ -293,7 +293,7 @@ class DQNConfig:
     # step. A robot decides every ~23 steps (~13 decisions in a 300-step episode), so a decision
     # is discounted ~0.89 and a failure 100 steps ahead weighs 0.6 of its size. Measured against
     # 0.99 per decision (the single-robot predecessor's value: time-blind, a failure ten
-    # decisions away weighs 0.9) and 0.998 per step: README, "Training budget".
+    # decisions away weighs 0.9) and 0.998 per step: docs/training.md.
     gamma: float = spec(0.995, ge=0.0, le=1.0)
     discount: str = spec("step", choices=("decision", "step"))
     batch_size: int = spec(32, ge=1)
@@ -304,7 +304,7 @@ class DQNConfig:
     # Decisions between updates. Ours: 1. `make bench`: an update (batch 32, graphs of whole
     # training episodes) costs ~14 ms, a collected decision ~23 ms, so one update per decision
     # keeps the simulator the larger share and gives four times the learning of CleanRL's Atari
-    # value, 4 (measured better: README, "Training budget"); the paper-config run fits the
+    # value, 4 (measured better: docs/training.md); the paper-config run fits the
     # 60-minute budget.
     train_every: int = spec(1, ge=1)
     target_every: int = spec(500, ge=1)
@@ -314,7 +314,7 @@ class DQNConfig:
     # Linear decay of epsilon over this fraction of the training decisions. Ours: 0.3 (CleanRL's
     # DQN uses 0.5 on Atari, 0.1 on small tasks): 70 % of the decisions then act nearly
     # greedily, so the replay holds the states the policy will meet (measured with reward_scale
-    # 0.02: README, "Training budget").
+    # 0.02: docs/training.md).
     eps_fraction: float = spec(0.3, gt=0.0, le=1.0)
     # Fraction of the epsilon-exploratory decisions that take the nearest exploration frontier
     # instead of a uniformly random frontier (0 = plain epsilon-greedy).
@@ -325,7 +325,7 @@ class DQNConfig:
     # how much a sigma_max failure (-100) weighs against everyday errors: at 0.1 a failure's
     # error of ~12 is clipped to a slope of 1, about what an r_incre of +10 gets, and the
     # learned policy failed more often than random frontier; at 0.02 typical errors are ~0.1
-    # and a failure's 2.5 still counts several times more (README, "Training budget").
+    # and a failure's 2.5 still counts several times more (docs/training.md).
     reward_scale: float = spec(0.02, gt=0.0)
 
 

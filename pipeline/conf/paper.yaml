@@ -10,7 +10,7 @@ maps:
   robots: 5
 train:
   # 40 000 decisions (~1 100 episodes, 41 minutes with a second run sharing the 2-core
-  # machine): the learning curve of a 20 000-decision run levels off after ~8 000 (README,
+  # machine): the learning curve of a 20 000-decision run levels off after ~8 000 (docs/training.md,
   # "Training budget"); 40 000 is five times that and keeps `make all` under an hour.
   decisions: 40000
   heldout_maps: 20
