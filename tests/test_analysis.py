@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from pipeline.analysis.aggregate import (improvement_table, iqm, metrics_json,
+                                         paired_differences,
                                          probability_of_improvement, stratified_bootstrap_ci,
                                          summarise)
 from pipeline.analysis.diffing import Tolerance, compare, format_rows
@@ -66,7 +67,8 @@ def test_probability_of_improvement_by_hand():
     assert probability_of_improvement(x, y, "exploration_ratio") == pytest.approx(expect)
     assert probability_of_improvement(x, y, "rmse_pose", higher_is_better=False) == \
         pytest.approx(expect)
-    t = improvement_table(e.assign(method=e["method"].replace({"a": "learned"})))
+    t = improvement_table(paired_differences(
+        e.assign(method=e["method"].replace({"a": "learned"})), n_resamples=200))
     assert set(t["baseline"]) == {"b"}
 
 

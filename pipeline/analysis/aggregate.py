@@ -91,22 +91,13 @@ def summarise(episodes: pd.DataFrame, seed: int = 0, n_resamples: int = 2000) ->
     return pd.DataFrame(rows)
 
 
-def improvement_table(episodes: pd.DataFrame, learner: str = "learned",
+def improvement_table(paired: pd.DataFrame, learner: str = "learned",
                       metrics=("exploration_ratio", "rmse_pose")) -> pd.DataFrame:
-    """P(learned improves on each baseline) per cell the learner ran in."""
-    rows = []
-    for key, g in episodes.groupby(["team_size", "comm", "map_set", "noise"], sort=True):
-        x = g[g["method"] == learner]
-        if x.empty:
-            continue
-        for other in sorted(set(g["method"]) - {learner}):
-            y = g[g["method"] == other]
-            for metric in metrics:
-                rows.append({"team_size": key[0], "comm": key[1], "map_set": key[2],
-                             "noise": key[3], "baseline": other, "metric": metric,
-                             "p_improvement": probability_of_improvement(
-                                 x, y, metric, HIGHER_IS_BETTER[metric])})
-    return pd.DataFrame(rows)
+    """P(learned improves on each baseline) per cell the learner ran in: the rows of
+    `paired_differences` with the learner first."""
+    keep = (paired["method"] == learner) & paired["metric"].isin(metrics)
+    cols = ["team_size", "comm", "map_set", "noise", "baseline", "metric", "p_improvement"]
+    return paired.loc[keep, cols].reset_index(drop=True)
 
 
 def metrics_json(summary: pd.DataFrame, team_size: int) -> dict:

@@ -21,7 +21,7 @@ from pipeline.agents.training import net_params, reward_params
 from pipeline.analysis import plots
 from pipeline.cache import Stage
 from pipeline.config import Config
-from pipeline.evaluation import grid, replay
+from pipeline.evaluation import PAPER_NOISE, grid, replay
 from pipeline.mapping.frontiers import TYPE_NAMES
 from pipeline.stages import maps as maps_stage
 from pipeline.stages.evaluate import needs_policy
@@ -57,9 +57,9 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     sets = {"main": maps_stage.load(inputs["maps"])}
     tasks = {t.episode_id: t for t in grid(cfg, sets | {k: [] for k in _extra_sets(cfg)},
                                            weights, reward_params(cfg), net_params(cfg))}
-    summary = summary[summary["noise"] == "paper"]     # the noise sweep has its own figure
-    noise_sweep = pd.read_csv(tab / "summary.csv")
-    episodes = episodes[episodes["noise"] == "paper"]
+    # the noise sweep has its own figure; every other figure shows the sim section's noise
+    noise_sweep, summary = summary, summary[summary["noise"] == PAPER_NOISE]
+    episodes = episodes[episodes["noise"] == PAPER_NOISE]
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a figure that warns is a bug
         base = summary[(summary["team_size"] == cfg.sim.team_size) &
@@ -110,13 +110,13 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
                         (summary["map_set"] == "main")]
         _save(plots.metric_by(comms, "comm", "exploration_ratio", "exploration ratio",
                               "communication"), out, "comm_robustness", dpi)
-        levels = {"paper": cfg.sim.noise.per_bound,
-                  **{n.name: n.per_bound for n in cfg.evaluate.noise_settings}}
         noisy = noise_sweep[(noise_sweep["team_size"] == cfg.sim.team_size) &
                             (noise_sweep["comm"] == "perfect") &
                             (noise_sweep["map_set"] == "main")]
         if noisy["noise"].nunique() > 1:
-            gyro = {k: cfg.sim.odometry.gyro_bound_deg / v for k, v in levels.items()}
+            per_bound = {PAPER_NOISE: cfg.sim.noise.per_bound,
+                         **{n.name: n.per_bound for n in cfg.evaluate.noise_settings}}
+            gyro = {k: cfg.sim.odometry.gyro_bound_deg / v for k, v in per_bound.items()}
             _save(plots.noise_sweep(noisy, gyro), out, "noise_sweep", dpi)
 
 

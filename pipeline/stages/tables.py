@@ -40,9 +40,9 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     head = headline(summary)
     (out / "summary.md").write_text(markdown(head))
     (out / "summary.tex").write_text(head.to_latex(index=False, escape=True))
-    improvement_table(episodes).to_csv(out / "improvement.csv", index=False)
-    paired_differences(episodes, seed=cfg.tables.seed, n_resamples=cfg.tables.bootstrap).to_csv(
-        out / "paired.csv", index=False)
+    paired = paired_differences(episodes, seed=cfg.tables.seed, n_resamples=cfg.tables.bootstrap)
+    paired.to_csv(out / "paired.csv", index=False)
+    improvement_table(paired).to_csv(out / "improvement.csv", index=False)
     metrics = metrics_json(summary, cfg.sim.team_size)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
     for f in ("episodes.csv", "decisions.csv"):
