@@ -250,97 +250,64 @@ class RewardConfig:
     r_end: float = -100.0
     r_goal: float = 300.0
     r_incre: float = 10.0
-    # Not given by the paper (ours). alpha per metre travelled: -0.05, so a 300 m budget costs
-    # -15, a fraction of r_goal, distance breaks ties without dominating. beta per square metre
-    # newly sensed: 0.02, so sweeping a fresh 15 m sensor swath over 10 m (~150 m^2) earns +3,
-    # more than the step penalty: exploring pays.
+    # Ours (the paper gives none): per metre driven, small beside r_goal (docs/training.md).
     alpha: float = -0.05
+    # Ours: per square metre newly sensed, so a fresh sensor swath outweighs the step penalty.
     beta: float = 0.02
-    # Minimum decrease of the local SLAM RMSE for r_incre, m (ours): 0.05 m, about a twentieth
-    # of sigma_max, larger than the RMSE's step-to-step jitter.
+    # Ours: local-RMSE decrease that earns r_incre, m; above the RMSE's step-to-step jitter.
     delta_sigma_min: float = spec(0.05, ge=0.0)
 
 
 @dataclass
 class NetConfig:
-    # GCN width and depth (ours: 32 x 3, measured fast enough for the 60-minute budget; the
-    # single-robot predecessor used 1000 x 2 on a GPU). The head reads each vertex's embedding
-    # beside its graph's current-pose embedding (a frontier's value can depend on the robot's
-    # own state however far the frontier hangs), through one hidden layer.
+    # Ours: GCN width and depth, within the CPU training budget (predecessor: 1000 x 2 on a GPU).
     hidden: int = spec(32, ge=1)
     layers: int = spec(3, ge=1)
-    # Feature normalisation: distance / dist_scale (m); log(1 + trace / trace_scale) (m^2).
+    # Ours: features are distance / dist_scale (m) and log(1 + trace / trace_scale) (m^2).
     dist_scale: float = spec(40.0, gt=0.0)
     trace_scale: float = spec(0.1, gt=0.0)
-    # Edge weight 1 / (1 + d / edge_scale), d the edge length (m).
+    # Ours: edge weight 1 / (1 + d / edge_scale), d the edge length (m).
     edge_scale: float = spec(5.0, gt=0.0)
 
 
 @dataclass
 class DQNConfig:
     lr: float = spec(5e-4, gt=0.0)
-    # The learning rate falls linearly from lr to lr * lr_end_fraction over the training
-    # decisions (1 = constant). Ours: 0.1. With a constant rate the greedy policy of the
-    # paper-config run peaked mid-training and drifted down (docs/training.md).
+    # Ours: lr falls linearly to lr * this over training (1 = constant); constant drifted down.
     lr_end_fraction: float = spec(0.1, gt=0.0, le=1.0)
-    # Decisions per stored transition: targets sum n rewards, then bootstrap with gamma^n.
-    # Ours: 3, so the -100 of a sigma_max failure reaches the decisions that led to it in one
-    # update instead of three (measured: fewer failures than one-step targets).
+    # Ours: decisions per stored transition (n-step targets); 3 had fewer failures than 1.
     n_step: int = spec(3, ge=1)
-    # The discount, and what it discounts: "decision" (one factor per decision, however long it
-    # took) or "step" (a decision that took k simulation steps is discounted gamma^k: the
-    # semi-Markov view, in which a long trip delays every reward after it). Ours: 0.995 per
-    # step. A robot decides every ~23 steps (~13 decisions in a 300-step episode), so a decision
-    # is discounted ~0.89 and a failure 100 steps ahead weighs 0.6 of its size. Measured against
-    # 0.99 per decision (the single-robot predecessor's value: time-blind, a failure ten
-    # decisions away weighs 0.9) and 0.998 per step: docs/training.md.
+    # Ours: 0.995 per simulation step (semi-Markov); measured against 0.99 per decision.
     gamma: float = spec(0.995, ge=0.0, le=1.0)
+    # What gamma discounts: one "decision", or each simulation "step" a decision took.
     discount: str = spec("step", choices=("decision", "step"))
     batch_size: int = spec(32, ge=1)
-    # Ours: 50 000, more than a paper-config run collects, so nothing is forgotten; a 20 000
-    # buffer filled with the late greedy policy's data and the policy drifted.
+    # Ours: more than a paper-config run collects, so nothing is forgotten (20 000 drifted).
     buffer_size: int = spec(50_000, ge=1)
     learning_starts: int = spec(500, ge=0)
-    # Decisions between updates. Ours: 1. `make bench`: an update (batch 32, graphs of whole
-    # training episodes) costs ~14 ms, a collected decision ~23 ms, so one update per decision
-    # keeps the simulator the larger share and gives four times the learning of CleanRL's Atari
-    # value, 4 (measured better: docs/training.md); the paper-config run fits the
-    # 60-minute budget.
+    # Ours: decisions between updates; 1 learned better than CleanRL's 4 (docs/training.md).
     train_every: int = spec(1, ge=1)
     target_every: int = spec(500, ge=1)
     max_grad_norm: float = spec(10.0, gt=0.0)
     eps_start: float = spec(1.0, ge=0.0, le=1.0)
     eps_end: float = spec(0.05, ge=0.0, le=1.0)
-    # Linear decay of epsilon over this fraction of the training decisions. Ours: 0.3 (CleanRL's
-    # DQN uses 0.5 on Atari, 0.1 on small tasks): 70 % of the decisions then act nearly
-    # greedily, so the replay holds the states the policy will meet (measured with reward_scale
-    # 0.02: docs/training.md).
+    # Ours: epsilon decays linearly over this fraction of training (CleanRL: 0.1 to 0.5).
     eps_fraction: float = spec(0.3, gt=0.0, le=1.0)
-    # Fraction of the epsilon-exploratory decisions that take the nearest exploration frontier
-    # instead of a uniformly random frontier (0 = plain epsilon-greedy).
+    # Share of exploratory decisions that take the nearest exploration frontier (0 = uniform).
     explore_guide: float = spec(0.0, ge=0.0, le=1.0)
     double: bool = True
-    # The learner sees rewards times this factor; logged returns are the paper's, unscaled.
-    # Ours: 0.02. The Huber loss is quadratic only for TD errors below 1, so the scale decides
-    # how much a sigma_max failure (-100) weighs against everyday errors: at 0.1 a failure's
-    # error of ~12 is clipped to a slope of 1, about what an r_incre of +10 gets, and the
-    # learned policy failed more often than random frontier; at 0.02 typical errors are ~0.1
-    # and a failure's 2.5 still counts several times more (docs/training.md).
+    # Ours: the learner's reward scale (logged returns are unscaled); 0.1 failed more often.
     reward_scale: float = spec(0.02, gt=0.0)
 
 
 @dataclass
 class TrainConfig:
     seed: int = spec(0, ge=0)
-    # Decisions to train for (all robots together); the run stops at the end of the episode
-    # that reaches it.
+    # Decisions to train for (all robots); the run stops at the end of the episode reaching it.
     decisions: int = spec(40_000, ge=1)
-    # Training map k is drawn from SeedSequence([map_base_seed, k]) with the maps section's
-    # geometry: disjoint from the evaluation maps (a different base seed, checked).
+    # Training map k: SeedSequence([map_base_seed, k]), disjoint from the evaluation maps.
     map_base_seed: int = spec(777_000, ge=0)
-    # Held-out training-distribution maps for the learning evidence (greedy vs random), and
-    # episodes (seeds) per map: returns swing by -100/+300 on single events, so five paired
-    # episodes per map narrow the interval of the mean difference by about sqrt(5).
+    # Held-out maps x episodes for the learning evidence; 5 seeds narrow the interval ~sqrt(5).
     heldout_maps: int = spec(20, ge=1)
     heldout_seeds: int = spec(5, ge=1)
     heldout_base_seed: int = spec(778_000, ge=0)
@@ -356,11 +323,8 @@ class TrainConfig:
 
 @dataclass
 class SelectConfig:
-    # The policy evaluated is the training snapshot (or final weights) with the best mean return
-    # on these validation maps, drawn from their own base seed (disjoint from training,
-    # held-out and evaluation maps, checked).
-    # Ours: 20 maps x 3 seeds. With 10 x 1 the choice followed single -100 events: it preferred
-    # a snapshot whose held-out return was 3 below the final weights'.
+    # Ours: the snapshot with the best mean return on 20 validation maps x 3 seeds (own seeds);
+    # 10 x 1 followed single -100 events.
     validation_maps: int = spec(20, ge=1)
     validation_seeds: int = spec(3, ge=1)
     validation_base_seed: int = spec(779_000, ge=0)
@@ -758,3 +722,16 @@ def section(cfg: Config, dotted: str) -> dict:
 
 def to_dict(cfg: Config) -> dict:
     return dataclasses.asdict(cfg)
+
+
+def params_from(cls, source, **given):
+    """An instance of the library dataclass `cls` with every field not in `given` read by name
+    from the config section `source` (the one copy from config to library parameters). A field
+    neither given nor in the section is an error."""
+    fields = [f for f in dataclasses.fields(cls) if f.name not in given]
+    names = [f.name for f in fields]
+    missing = [f.name for f in fields if not hasattr(source, f.name)
+               and f.default is dataclasses.MISSING]
+    if missing:
+        raise TypeError(f"{cls.__name__}: no config value for {', '.join(missing)}")
+    return cls(**{n: getattr(source, n) for n in names if hasattr(source, n)}, **given)

@@ -175,32 +175,21 @@ class Snapshot:
     kind: int
 
 
-class _Capturing:
-    def __init__(self, inner, at: set[int]):
-        self.inner, self.at, self.count, self.snaps = inner, set(at), 0, {}
-
-    def reset(self, env) -> None:
-        if hasattr(self.inner, "reset"):
-            self.inner.reset(env)
-
-    def choose(self, obs, env) -> int:
-        a = self.inner.choose(obs, env)
-        if self.count in self.at:
-            poses, lms = env.slam.estimate()
-            self.snaps[self.count] = Snapshot(
-                decision=self.count, robot=obs.robot, step=env.t,
-                vm=copy.deepcopy(env.maps[obs.robot]),
-                landmarks=np.array([lms[j] for j in sorted(lms)]).reshape(-1, 2),
-                trajectories=[p[:, :2].copy() for p in poses], pose=obs.pose.copy(),
-                goal=obs.frontiers.xy[a].copy(), kind=int(obs.frontiers.kind[a]))
-        self.count += 1
-        return a
-
-
 def replay(task: EvalTask, decisions: set[int]) -> dict[int, Snapshot]:
     """Re-run an evaluation episode (deterministic) and snapshot the given decisions."""
     torch.set_num_threads(1)
-    policy = _Capturing(make_policy(task), decisions)
-    run_episode(TeamEnv(task.world, _sim_for(task)), policy, seed=task.episode_seed,
-                rp=task.reward)
-    return policy.snaps
+    snaps: dict[int, Snapshot] = {}
+
+    def capture(env: TeamEnv, obs, action: int, k: int) -> None:
+        if k in decisions:
+            poses, lms = env.knowledge.slam.estimate()
+            snaps[k] = Snapshot(
+                decision=k, robot=obs.robot, step=env.t,
+                vm=copy.deepcopy(env.knowledge.maps[obs.robot]),
+                landmarks=np.array([lms[j] for j in sorted(lms)]).reshape(-1, 2),
+                trajectories=[p[:, :2].copy() for p in poses], pose=obs.pose.copy(),
+                goal=obs.frontiers.xy[action].copy(), kind=int(obs.frontiers.kind[action]))
+
+    run_episode(TeamEnv(task.world, _sim_for(task)), make_policy(task), seed=task.episode_seed,
+                rp=task.reward, on_decision=capture)
+    return snaps

@@ -1,10 +1,11 @@
 """The methods the evaluation can run, by name: where each policy class lives and how it is made.
 
-To compare a new planner: write a class with `choose(obs, env) -> frontier index` (and, if it
-draws random numbers, `reset(env)` to seed itself per episode), add one line here, and name it in
-`evaluate.methods` of a config. A planner with constants names its section of the config's
-`planners` (its fields become the constructor's keyword arguments). This module imports nothing heavy, so the config can check method
-names against it before any work.
+To compare a new planner: write a class with `choose(obs) -> frontier index` (the observation is
+`pipeline.sim.observation.Observation`; if it draws random numbers, `reset(seed)` seeds it per
+episode), add one line here, and name it in `evaluate.methods` of a config. A planner with
+constants names its section of the config's `planners` (its fields become the constructor's
+keyword arguments). This module imports nothing heavy, so the config can check method names
+against it before any work.
 """
 
 import importlib

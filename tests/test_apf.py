@@ -36,7 +36,7 @@ def test_random_goals_on_all_paper_maps_stay_safe(cfg):
             ready, term, trunc, _ = env.step({r: rng.uniform(0, 80, 2) for r in ready})
             if term or trunc:
                 break
-        xy = env.truth[:, :env.t + 1, :2].reshape(-1, 2)
+        xy = env.true_world.truth[:, :env.t + 1, :2].reshape(-1, 2)
         assert world.inside(xy, margin=margin - 1e-9).all(), f"map {world.index} left the area"
         assert (world.obstacle_clearance(xy) >= margin - 1e-9).all(), \
             f"map {world.index}: a robot entered an obstacle"

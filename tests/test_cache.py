@@ -174,3 +174,25 @@ def test_racing_runs_on_one_key_do_not_corrupt(tmp_path, code_root):
     parent = tmp_path / "data" / "up"
     assert [q.name for q in parent.iterdir()] == [p.key("up", cfg)]
     assert (p.folder("up", cfg) / "up.txt").read_text() == "up"
+
+
+# which stages' keys each override moves (the smoke config's grid has a learned method)
+READS = {
+    "maps.count=5": {"maps", "evaluate", "tables", "figures"},
+    "maps.base_seed=7": {"maps", "evaluate", "tables", "figures"},
+    "maps.size=60.0": {"maps", "train", "select", "evaluate", "tables", "figures"},
+    "train.decisions=123": {"train", "select", "evaluate", "tables", "figures"},
+    "select.validation_maps=3": {"select", "evaluate", "tables", "figures"},
+    "evaluate.seeds=3": {"evaluate", "tables", "figures"},
+    "evaluate.workers=2": set(),
+    "tables.bootstrap=999": {"tables", "figures"},
+    "figures.dpi=90": {"figures"},
+}
+
+
+@pytest.mark.parametrize("override", sorted(READS))
+def test_each_stage_key_hashes_only_what_it_reads(tmp_path, override):
+    p = Pipeline(STAGES, tmp_path)
+    base, changed = load_config("smoke"), load_config("smoke", [override])
+    moved = {n for n in STAGES if p.key(n, base) != p.key(n, changed)}
+    assert moved == READS[override]

@@ -70,7 +70,7 @@ def test_episode_knowledge_follows_comms(paper_world, paper_cfg):
             others = [s for s in range(env.n) if s != r]
             if drop == 1.0:
                 assert all(local.n_poses[s] == 0 for s in others) and local.goals == {}
-                assert (local.landmarks == env.seen[r]).all()
+                assert (local.landmarks == env.knowledge.seen[r]).all()
             else:
                 # robot s had t - delay + 1 poses when it sent the newest message r holds
                 assert all(local.n_poses[s] == env.t - delay + 1 for s in others)

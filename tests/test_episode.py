@@ -38,7 +38,8 @@ def test_terminates_on_sigma_max(paper_world, paper_cfg):
 
 def test_distance_from_ground_truth(paper_world, paper_cfg):
     env, *_ = _rollout(paper_world, sim_with(paper_cfg.sim, max_steps=40, sigma_max=1e9), 2)
-    steps = np.linalg.norm(np.diff(env.truth[:, :env.t + 1, :2], axis=1), axis=-1).sum(axis=1)
+    steps = np.linalg.norm(np.diff(env.true_world.truth[:, :env.t + 1, :2], axis=1),
+                           axis=-1).sum(axis=1)
     np.testing.assert_allclose(env.distance, steps, atol=1e-9)
 
 
@@ -48,14 +49,14 @@ def test_same_seed_same_everything(paper_world, paper_cfg):
     b, eb, *_ = _rollout(paper_world, sim, seed=5)
     c, *_ = _rollout(paper_world, sim, seed=6)
     assert ea == eb
-    np.testing.assert_array_equal(a.truth, b.truth)
-    np.testing.assert_array_equal(a.slam.current, b.slam.current)
-    pa, la = a.slam.estimate()
-    pb, lb = b.slam.estimate()
+    np.testing.assert_array_equal(a.true_world.truth, b.true_world.truth)
+    np.testing.assert_array_equal(a.knowledge.slam.current, b.knowledge.slam.current)
+    pa, la = a.knowledge.slam.estimate()
+    pb, lb = b.knowledge.slam.estimate()
     for x, y in zip(pa, pb):
         np.testing.assert_array_equal(x, y)
     assert a.errors()["rmse_pose"] == b.errors()["rmse_pose"]
-    assert not np.array_equal(a.slam.current, c.slam.current)
+    assert not np.array_equal(a.knowledge.slam.current, c.knowledge.slam.current)
 
 
 def test_errors_are_consistent(paper_world, paper_cfg):

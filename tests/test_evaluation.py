@@ -1,5 +1,7 @@
 """Evaluation: paired episodes, baseline behaviour, failures as rows, executors agree."""
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,7 +13,8 @@ from pipeline.config import load_config
 from pipeline.evaluation import cells, grid, run_task
 from pipeline.mapping.frontiers import EXPLORATION, REVISIT, Frontiers
 from pipeline.parallel import DaskExecutor, LocalExecutor
-from pipeline.sim.episode import Observation, TeamEnv
+from pipeline.geometry import between1, wrap
+from pipeline.sim.episode import TeamEnv
 from pipeline.sim.world import generate_maps
 
 
@@ -41,39 +44,31 @@ def test_paired_methods_see_the_same_start_and_noise(tasks):
     noises = []
     for task, goal in ((a, np.array([30.0, 30.0])), (b, np.array([8.0, 30.0]))):
         env = TeamEnv(task.world, task.sim)
-        seen = []
-        add = env.slam.add_odometry if hasattr(env, "slam") else None
-        ready, _ = env.reset(seed=task.episode_seed)
-        orig = env.slam.add_odometry
-
-        def spy(r, z, d, orig=orig, env=env, seen=seen):
-            seen.append(z.copy())
-            orig(r, z, d)
-
-        env.slam.add_odometry = spy
-        start = env.slam.current.copy()
-        truths = []
-        for _ in range(5):
-            prev = env.truth[:, env.t].copy()
-            env._advance()
-            truths.append((prev, env.truth[:, env.t].copy()))
-        # the noise realised: measured odometry minus the true motion
-        from pipeline.sim.robot import between1
-        noise = [seen[3 * k + r] - between1(p[r], q[r]) for k, (p, q) in enumerate(truths)
-                 for r in range(3)]
+        env.reset(seed=task.episode_seed)
+        start = env.knowledge.slam.current.copy()
+        tw, noise = env.true_world, []
+        for _ in range(5):   # different goals, so different motion: the same noise
+            prev = tw.poses.copy()
+            measured = tw.drive(env.knowledge.slam.current, np.tile(goal, (3, 1)))
+            # the noise realised: measured odometry minus the true motion
+            noise += [z - between1(prev[r], tw.poses[r]) for r, (z, _) in enumerate(measured)]
         noises.append((start, np.array(noise)))
-        del add
     np.testing.assert_array_equal(noises[0][0], noises[1][0])
-    np.testing.assert_allclose(noises[0][1], noises[1][1], atol=1e-9)
+    (_, na), (_, nb) = noises
+    # the gyro's draw on the heading, and the accelerometer's along the heading (its size: the
+    # direction follows the motion)
+    np.testing.assert_allclose(wrap(na[:, 2]), wrap(nb[:, 2]), atol=1e-9)
+    np.testing.assert_allclose(np.hypot(na[:, 0], na[:, 1]), np.hypot(nb[:, 0], nb[:, 1]),
+                               atol=1e-9)
+    assert np.abs(na[:, 2]).max() > 0 and not np.allclose(na[:, :2], nb[:, :2])
 
 
 def _obs(env, xy, kind, owner, pose_cov=None):
     fr = Frontiers(xy=np.asarray(xy, float), kind=np.asarray(kind), owner=np.asarray(owner),
                    cov=np.tile(np.eye(2), (len(xy), 1, 1)), allowed=np.ones(len(xy), bool))
     o = env.observe(0)
-    return Observation(robot=0, graph=o.graph, frontiers=fr, pose=env.slam.current[0].copy(),
-                       pose_cov=env.slam.current_cov[0] if pose_cov is None else pose_cov,
-                       eta=o.eta)
+    return dataclasses.replace(o, frontiers=fr, pose=o.pose.copy(),
+                               pose_cov=o.pose_cov if pose_cov is None else pose_cov)
 
 
 @pytest.fixture
@@ -84,18 +79,18 @@ def env(paper_world, paper_cfg):
 
 
 def test_nearest_picks_the_nearest(env):
-    p = env.slam.current[0, :2]
+    p = env.knowledge.slam.current[0, :2]
     obs = _obs(env, [p + [10, 0], p + [0, 4], p + [-3, 0]], [EXPLORATION, EXPLORATION, REVISIT],
                [0, 1, 2])
-    assert NearestFrontier().choose(obs, env) == 1   # nearest exploration frontier
+    assert NearestFrontier().choose(obs) == 1   # nearest exploration frontier
 
 
 def test_cost_utility_avoids_a_teammates_goal(env):
-    p = env.slam.current[0, :2]
-    env.comms.latest[0][1].payload.goal[:] = p + [5.0, 0.0]  # teammate 1 heads there
+    p = env.knowledge.slam.current[0, :2]
+    env.knowledge.comms.latest[0][1].payload.goal[:] = p + [5.0, 0.0]  # teammate 1 heads there
     obs = _obs(env, [p + [5.0, 0.5], p + [-7.0, 0.0]], [EXPLORATION, EXPLORATION], [0, 1])
-    assert NearestFrontier().choose(obs, env) == 0
-    assert CostUtility().choose(obs, env) == 1
+    assert NearestFrontier().choose(obs) == 0
+    assert CostUtility().choose(obs) == 1
 
 
 def test_em_prefers_a_revisit_when_the_pose_is_uncertain(env):
@@ -106,12 +101,12 @@ def test_em_prefers_a_revisit_when_the_pose_is_uncertain(env):
     w = env.world
     target = w.landmarks[np.argmin(np.linalg.norm(w.landmarks - w.starts[0, :2], axis=1))]
     ready = [0, 1, 2]
-    while not env.slam.landmarks:  # drive toward the nearest landmark until it is mapped
+    while not env.knowledge.slam.landmarks:  # drive toward the nearest landmark until it is mapped
         ready, *_ = env.step({r: target + [2.5, 0.0] for r in ready})
-    lm_id = next(iter(env.slam.landmarks))
+    lm_id = next(iter(env.knowledge.slam.landmarks))
     env.observe(0)
-    lm = env.landmark_xy[lm_id]
-    vm = env.maps[0]
+    lm = env.knowledge.landmark_xy[lm_id]
+    vm = env.knowledge.maps[0]
     away = np.array([1.0, 0.0]) if lm[0] < 40 else np.array([-1.0, 0.0])
     here = lm + 15.0 * away
     revisit = lm + 3.0 * away
@@ -126,7 +121,7 @@ def test_em_prefers_a_revisit_when_the_pose_is_uncertain(env):
         obs = _obs(env, [explore, revisit], [EXPLORATION, REVISIT], [0, lm_id],
                    pose_cov=pose_cov)
         obs.pose[:] = [*here, 0.0]
-        return em.choose(obs, env)
+        return em.choose(obs)
 
     assert pick(np.diag([4.0, 4.0, 0.05])) == 1
     assert pick(np.diag([1e-4, 1e-4, 1e-6])) == 0
@@ -151,7 +146,7 @@ def test_em_closed_form_propagation_matches_the_step_recursion():
 
 
 class _Crash:
-    def choose(self, obs, env):
+    def choose(self, obs):
         raise RuntimeError("policy exploded")
 
 

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import torch
 
 from pipeline.agents.baselines import nearest_exploration
 from pipeline.analysis.plots import virtual_map_figure
@@ -24,7 +23,6 @@ def nf_run(paper_world, paper_cfg):
         goals = {}
         for r in ready:
             obs = env.observe(r)
-            obs.landmarks_then = env.landmark_xy[np.isfinite(env.landmark_xy[:, 0])].copy()
             observations.append(obs)
             goals[r] = obs.frontiers.xy[nearest_exploration(obs.frontiers, obs.pose)]
         ready, term, trunc, info = env.step(goals)
@@ -35,9 +33,13 @@ def nf_run(paper_world, paper_cfg):
 
 def test_episode_ends_by_a_limit(nf_run, paper_cfg):
     env, obs, etas = nf_run
-    assert env.why in ("explored", "sigma_max", "max_steps")
+    ep = paper_cfg.sim.episode
     if env.why == "explored":
-        assert etas[-1] >= paper_cfg.sim.episode.eta_min
+        assert etas[-1] >= ep.eta_min
+    elif env.why == "sigma_max":
+        assert env.last_errors["sigma"].max() > ep.sigma_max
+    else:
+        assert env.why == "max_steps" and env.t == ep.max_steps, (env.why, env.t)
     assert len(obs) > 10
 
 
@@ -57,8 +59,8 @@ def test_frontier_invariants(nf_run, paper_world, paper_cfg):
         seen_kinds |= set(np.unique(fr.kind).tolist())
         assert np.all((fr.xy >= band) & (fr.xy <= paper_world.size - band))
         # clear of the obstacles as estimated when the robot decided
-        if len(obs.landmarks_then):
-            d = np.linalg.norm(fr.xy[:, None] - obs.landmarks_then[None], axis=-1).min(axis=1)
+        if len(obs.landmark_xy):
+            d = np.linalg.norm(fr.xy[:, None] - obs.landmark_xy[None], axis=-1).min(axis=1)
             assert np.all(d >= paper_world.landmark_radius + f.clearance - 1e-9)
         assert np.all(np.linalg.norm(fr.xy - obs.pose[:2], axis=1) >= f.min_distance - 1e-9)
         assert (fr.kind == EXPLORATION).sum() <= f.max_exploration
@@ -71,25 +73,25 @@ def test_graph_invariants(nf_run):
     _, observations, _ = nf_run
     for obs in observations:
         g = obs.graph
-        x = g.x.numpy()
-        assert torch.isfinite(g.x).all()
+        x = g.x
+        assert np.isfinite(x).all()
         assert x[0, 2] == TYPE_CURRENT and (x[:, 2] == TYPE_CURRENT).sum() == 1
-        fm = g.frontier_mask.numpy()
+        fm = g.frontier_mask
         assert np.all(x[fm, 2] == TYPE_FRONTIER) and np.all(x[~fm, 2] != TYPE_FRONTIER)
         assert set(np.unique(x[:, 2])) <= {TYPE_CURRENT, TYPE_FRONTIER, TYPE_OTHER}
-        assert fm.sum() == len(obs.frontiers) == len(g.action_mask) == len(g.frontier_xy)
-        np.testing.assert_allclose(g.pos.numpy()[fm], obs.frontiers.xy, atol=1e-4)
+        assert fm.sum() == len(obs.frontiers) == len(g.action_mask) == len(g.frontier_kind)
+        np.testing.assert_allclose(g.pos[fm], obs.frontiers.xy, atol=1e-4)
         # features: distance to the current pose, covariance trace > 0
-        np.testing.assert_allclose(x[:, 0], np.linalg.norm(g.pos.numpy() - g.pos.numpy()[0],
+        np.testing.assert_allclose(x[:, 0], np.linalg.norm(g.pos - g.pos[0],
                                                            axis=1), atol=1e-3)
         assert np.all(x[:, 1] > 0)
         # edges: weights are the distances between their ends, both directions present
-        s, d = g.edge_index.numpy()
-        w = np.linalg.norm(g.pos.numpy()[s] - g.pos.numpy()[d], axis=1)
-        np.testing.assert_allclose(g.edge_weight.numpy(), w, rtol=1e-4, atol=1e-4)
+        s, d = g.edge_index
+        w = np.linalg.norm(g.pos[s] - g.pos[d], axis=1)
+        np.testing.assert_allclose(g.edge_weight, w, rtol=1e-4, atol=1e-4)
         pairs = set(zip(s.tolist(), d.tolist()))
         assert all((b, a) in pairs for a, b in pairs)
-        et = g.edge_type.numpy()
+        et = g.edge_type
         ft = {EDGE_EXPLORE: EXPLORATION, EDGE_REVISIT: REVISIT, EDGE_RENDEZVOUS: RENDEZVOUS}
         kinds = obs.frontiers.kind
         fr_rows = np.flatnonzero(fm)
@@ -113,7 +115,7 @@ def test_graph_grows_with_history(nf_run):
 def test_decentralised_maps_differ_and_centralised_coincide(paper_world, paper_cfg):
     import dataclasses
     env = TeamEnv(paper_world, paper_cfg.sim)
-    assert all(m is env.team_map for m in (env.reset(seed=0) and env.maps))
+    assert all(m is env.knowledge.team_map for m in (env.reset(seed=0) and env.knowledge.maps))
     sim = sim_with(paper_cfg.sim, max_steps=60, sigma_max=1e9)
     sim = dataclasses.replace(sim, comms=dataclasses.replace(sim.comms, drop=1.0))
     env = TeamEnv(paper_world, sim)
@@ -123,9 +125,9 @@ def test_decentralised_maps_differ_and_centralised_coincide(paper_world, paper_c
         ready, term, trunc, _ = env.step({r: rng.uniform(8, 72, 2) for r in ready})
         if term or trunc:
             break
-    own = [m.explored() for m in env.maps]
+    own = [m.explored() for m in env.knowledge.maps]
     assert not np.array_equal(own[0], own[1])
-    team = env.team_map.explored()
+    team = env.knowledge.team_map.explored()
     assert np.array_equal(team, np.logical_or.reduce(own))
     obs = env.observe(0)
     assert not (obs.frontiers.kind == RENDEZVOUS).any()
@@ -133,9 +135,9 @@ def test_decentralised_maps_differ_and_centralised_coincide(paper_world, paper_c
 
 def test_plot_function_draws_the_episode(nf_run):
     env, observations, _ = nf_run
-    poses, lms = env.slam.estimate()
+    poses, lms = env.knowledge.slam.estimate()
     last = observations[-1]
-    fig = virtual_map_figure(env.maps[last.robot], np.array(list(lms.values())),
+    fig = virtual_map_figure(env.knowledge.maps[last.robot], np.array(list(lms.values())),
                              [p[:, :2] for p in poses], last.pose, last.frontiers.xy[0])
     ax = fig.axes[0]
     assert len(ax.collections) >= 1 and len(ax.lines) >= 3 + 3

@@ -11,12 +11,14 @@ from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, QNetwork, Transi
                                      edge_weights, greedy_actions, masked_frontier_q,
                                      normalise_features, prepare, td_targets)
 from pipeline.config import load_config
+from pipeline.mapping.graph import ExplorationGraph
 from pipeline.sim.reward import RewardParams, reward
 
 NET = NetParams(hidden=16, layers=2, dist_scale=10.0, trace_scale=0.1, edge_scale=5.0)
 
 
-def _raw_graph(n_other: int, n_frontier: int, rng, mask=None, good: int | None = None) -> Data:
+def _raw_graph(n_other: int, n_frontier: int, rng, mask=None,
+               good: int | None = None) -> ExplorationGraph:
     """A star graph: current pose (row 0), other vertices, frontiers. With `good`, the good
     frontier has a distinctive feature (a small trace) the network can key on."""
     N = 1 + n_other + n_frontier
@@ -34,9 +36,11 @@ def _raw_graph(n_other: int, n_frontier: int, rng, mask=None, good: int | None =
     fm = np.zeros(N, bool)
     fm[1 + n_other:] = True
     am = np.ones(n_frontier, bool) if mask is None else np.asarray(mask)
-    return Data(x=torch.tensor(x), edge_index=torch.tensor(ei),
-                edge_weight=torch.tensor(np.r_[x[1:, 0], x[1:, 0]]),
-                frontier_mask=torch.tensor(fm), action_mask=torch.tensor(am))
+    pos = np.zeros((N, 2))
+    pos[:, 0] = x[:, 0]
+    return ExplorationGraph(x=x, edge_index=ei, edge_weight=np.r_[x[1:, 0], x[1:, 0]],
+                            edge_type=np.zeros(ei.shape[1], np.int64), pos=pos, frontier_mask=fm,
+                            action_mask=am, frontier_kind=np.zeros(n_frontier, np.int64))
 
 
 def _graph(*args, **kw) -> Data:
@@ -59,8 +63,9 @@ def test_prepared_adjacency_is_the_symmetric_normalised_weighted_adjacency():
     g = prepare(raw, NET)
     np.testing.assert_allclose(g.adj_t.to_dense().numpy(), expected, rtol=1e-6)
     np.testing.assert_allclose(g.x.numpy(), normalise_features(
-        raw.x, NET.dist_scale, NET.trace_scale).numpy())
-    assert torch.equal(g.frontier_mask, raw.frontier_mask)
+        torch.tensor(raw.x), NET.dist_scale, NET.trace_scale, torch.tensor(raw.frontier_mask),
+        torch.tensor(raw.frontier_kind)).numpy())
+    assert torch.equal(g.frontier_mask, torch.tensor(raw.frontier_mask))
     assert torch.equal(edge_weights(torch.tensor([0.0, 5.0]), 5.0), torch.tensor([1.0, 0.5]))
 
 

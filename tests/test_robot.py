@@ -4,7 +4,8 @@ import gtsam
 import numpy as np
 
 from pipeline.noise import clipped_std
-from pipeline.sim.robot import between, between1, compose, move, odometry, rendezvous, sonar
+from pipeline.geometry import between, between1, compose
+from pipeline.sim.robot import move, odometry, rendezvous, sonar
 from tests.conftest import noise_with
 
 SIG = noise_with()                                       # the authors' model: 95 % bounds

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from pipeline.mapping.slam import SlamParams, TeamSlam, landmark_key, pose_key
-from pipeline.sim.robot import compose, move, odometry
+from pipeline.geometry import compose, wrap
+from pipeline.sim.robot import move, odometry
 from tests.conftest import noise_with, sim_with
 
 SIG = noise_with()
@@ -36,7 +37,7 @@ def test_odometry_drift_matches_the_noise_model():
     """Empirical dead-reckoning error covariance after N steps over many seeded runs agrees with
     the linear propagation of the noise model: each diagonal entry within 20 % (the standard error
     of a variance from 600 runs is about 6 %, so 20 % is over 3 standard errors)."""
-    N, M = 40, 600
+    M = 600
     turns = np.deg2rad(np.r_[np.zeros(10), np.full(10, 10.0), np.zeros(20)])
     rng = np.random.default_rng(123)
     errs = []
@@ -47,13 +48,14 @@ def test_odometry_drift_matches_the_noise_model():
             est = compose(est, odometry(truth, new, 1.0, SIG, rng))
             truth = new
         e = est - truth
-        e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
+        e[2] = wrap(e[2])
         errs.append(e)
     emp = np.cov(np.array(errs).T)
     # what is drawn: no lateral noise (the factor's floor is not in the world)
     pred = _propagated_covariance(turns, SIG.odometry_sigmas(1.0) * [1, 0, 1])
     np.testing.assert_allclose(np.diag(emp), np.diag(pred), rtol=0.2)
-    assert len(turns) == N
+    # the drift accumulates: far above one step's variance (the turns couple heading into xy)
+    assert np.all(np.diag(emp)[:2] > 10 * SIG.odometry_sigmas(1.0)[0] ** 2)
 
 
 def test_slam_odometry_covariance_equals_propagation():
@@ -97,7 +99,7 @@ def test_incremental_covariances_equal_gtsam_marginals(paper_world, paper_cfg):
     current estimate (variables that moved less than the relinearisation threshold keep their
     old linearisation)."""
     env = _episode(paper_world, paper_cfg)
-    slam = env.slam
+    slam = env.knowledge.slam
     graph = slam.isam.getFactorsUnsafe()
     at_lin = gtsam.Marginals(graph, slam.isam.getLinearizationPoint())
     at_est = gtsam.Marginals(graph, slam.isam.calculateEstimate())
@@ -112,10 +114,10 @@ def test_incremental_covariances_equal_gtsam_marginals(paper_world, paper_cfg):
     for r in range(slam.n):
         check(slam.current_cov[r], pose_key(r, slam.n_poses[r] - 1))
         for i in (0, slam.n_poses[r] // 2):
-            check(slam.pose_covariance(r, i), pose_key(r, i))
+            check(slam.covariance(pose_key(r, i)), pose_key(r, i))
     assert slam.landmarks, "the episode should have mapped landmarks"
     for j in slam.landmarks:
-        check(slam.landmark_covariance(j), landmark_key(j))
+        check(slam.covariance(landmark_key(j)), landmark_key(j))
 
 
 def _chain(n_robots=1):
@@ -205,12 +207,15 @@ def test_revisiting_a_landmark_after_a_loop_reduces_pose_covariance():
     assert after < 0.5 * before, (before, after)
 
 
-@pytest.mark.parametrize("factorization", ["CHOLESKY", "QR"])
-def test_factorizations_agree(paper_world, paper_cfg, factorization):
+def test_factorizations_agree(paper_world, paper_cfg):
+    """QR and Cholesky elimination give the same solution of the same episode."""
     import dataclasses
-    sim = dataclasses.replace(paper_cfg.sim, slam=dataclasses.replace(
-        paper_cfg.sim.slam, factorization=factorization))
-    cfg = dataclasses.replace(paper_cfg, sim=sim)
-    env = _episode(paper_world, cfg, steps=60)
-    ref = _episode(paper_world, paper_cfg, steps=60)
-    np.testing.assert_allclose(env.slam.current, ref.slam.current, atol=1e-6)
+
+    def with_factorization(name):
+        sim = dataclasses.replace(paper_cfg.sim, slam=dataclasses.replace(
+            paper_cfg.sim.slam, factorization=name))
+        return dataclasses.replace(paper_cfg, sim=sim)
+    qr = _episode(paper_world, with_factorization("QR"), steps=60)
+    chol = _episode(paper_world, with_factorization("CHOLESKY"), steps=60)
+    assert qr.cfg.slam.factorization != chol.cfg.slam.factorization
+    np.testing.assert_allclose(qr.knowledge.slam.current, chol.knowledge.slam.current, atol=1e-6)

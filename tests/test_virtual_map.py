@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from pipeline.mapping.virtual_map import (VirtualMap, VirtualMapParams, body_to_world,
-                                          cell_covariance, ci_weight, covariance_intersection,
-                                          jacobians)
+from pipeline.geometry import body_to_world
+from pipeline.mapping.virtual_map import (VirtualMap, VirtualMapParams, cell_covariance,
+                                          ci_weight, covariance_intersection, jacobians)
 
 SIG_B, SIG_R = np.deg2rad(0.5), 0.002
 
@@ -165,14 +165,14 @@ def test_episode_map_equals_recomputation_after_a_real_loop_closure(paper_world,
         goals = {}
         for r in ready:
             obs = env.observe(r)  # refreshes robot r's map
-            if env.material_step > 0 and env.material_step >= env.t - 10:
-                vm = env.maps[r]
-                poses, _ = env.slam.estimate()
+            if env.knowledge.material_step > 0 and env.knowledge.material_step >= env.t - 10:
+                vm = env.knowledge.maps[r]
+                poses, _ = env.knowledge.slam.estimate()
                 flat = np.concatenate(poses)
                 start = np.cumsum([0] + [len(p) for p in poses])
                 rob, idx = decode_pose_keys(vm.observers)
                 P = flat[start[rob] + idx]
-                C = np.array([env.slam.covariance(k) for k in vm.observers])
+                C = np.array([env.knowledge.slam.covariance(k) for k in vm.observers])
                 ref = VirtualMap(vm.p)
                 ref.observers, ref.log_cells = list(vm.observers), list(vm.log_cells)
                 ref.recompute(P, C)

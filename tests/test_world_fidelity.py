@@ -88,14 +88,14 @@ def test_no_policy_picks_a_masked_frontier(paper_world, paper_cfg):
                    kind=np.array([EXPLORATION, EXPLORATION, REVISIT]), owner=np.array([0, 1, 0]),
                    cov=np.tile(np.eye(2), (3, 1, 1)), allowed=np.array([False, True, True]))
     obs = dataclasses.replace(o, frontiers=fr)
-    assert NearestFrontier().choose(obs, env) == 1          # not the nearer, masked one
-    assert CostUtility().choose(obs, env) == 1
+    assert NearestFrontier().choose(obs) == 1          # not the nearer, masked one
+    assert CostUtility().choose(obs) == 1
     rnd = RandomFrontier(0)
-    rnd.reset(env)
-    assert {rnd.choose(obs, env) for _ in range(50)} == {1, 2}
-    assert EMPlanner(w_task=0, w_distance=0).choose(obs, env) != 0
+    rnd.reset(env.seed)
+    assert {rnd.choose(obs) for _ in range(50)} == {1, 2}
+    assert EMPlanner(w_task=0, w_distance=0).choose(obs) != 0
     # the graph carries the mask the frontiers computed
-    np.testing.assert_array_equal(o.graph.action_mask.numpy(), o.frontiers.allowed)
+    np.testing.assert_array_equal(o.graph.action_mask, o.frontiers.allowed)
 
 
 def test_the_mask_acts_in_a_real_episode(paper_world, paper_cfg):
@@ -107,7 +107,7 @@ def test_the_mask_acts_in_a_real_episode(paper_world, paper_cfg):
         for r in ready:
             obs = env.observe(r)
             masked += int((~obs.frontiers.allowed).sum())
-            goals[r] = obs.frontiers.xy[NearestFrontier().choose(obs, env)]
+            goals[r] = obs.frontiers.xy[NearestFrontier().choose(obs)]
         ready, term, trunc, _ = env.step(goals)
         if term or trunc:
             break
@@ -173,7 +173,7 @@ def test_em_counts_the_cells_along_the_way(paper_world, paper_cfg):
     path gains more certainty (a goal-only prediction could not tell them apart)."""
     env = TeamEnv(paper_world, paper_cfg.sim)
     env.reset(seed=0)
-    vm = env.maps[0]
+    vm = env.knowledge.maps[0]
     start = np.array([40.0, 40.0, 0.0])
     goals = np.array([[40.0, 60.0], [40.0, 20.0]])
     vm.info[:] = vm.prior_info

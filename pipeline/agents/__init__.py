@@ -1,1 +1,1 @@
-"""Who decides: the learned GCN-DQN policy and the baselines, all behind `choose(obs, env)`."""
+"""Who decides: the learned GCN-DQN policy and the baselines, all behind `choose(obs)`."""

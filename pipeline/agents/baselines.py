@@ -1,4 +1,5 @@
-"""Baseline policies with the learned policy's interface: `choose(obs, env) -> frontier index`.
+"""Baseline policies with the learned policy's interface: `choose(obs) -> frontier index`
+(`pipeline.sim.observation`).
 
 Every policy chooses among the frontiers the action mask allows (`obs.frontiers.allowed`).
 Random draws come from a generator seeded per episode from (policy seed, episode seed), so a
@@ -17,10 +18,10 @@ class RandomFrontier:
         self.seed = seed
         self.rng = np.random.default_rng(seed)
 
-    def reset(self, env) -> None:
-        self.rng = np.random.default_rng([self.seed, env.seed])
+    def reset(self, seed: int) -> None:
+        self.rng = np.random.default_rng([self.seed, seed])
 
-    def choose(self, obs, env) -> int:
+    def choose(self, obs) -> int:
         allowed = np.flatnonzero(obs.frontiers.allowed)
         return int(allowed[self.rng.integers(len(allowed))])
 
@@ -44,14 +45,8 @@ class NearestFrontier:
     or the nearest allowed frontier of any type when there is no exploration frontier."""
     name = "nearest"
 
-    def choose(self, obs, env) -> int:
+    def choose(self, obs) -> int:
         return nearest_exploration(obs.frontiers, obs.pose)
-
-
-def teammate_goals(local_map) -> np.ndarray:
-    """(k, 2) the current goals of the teammates a robot has heard of (its `LocalMap`)."""
-    goals = [g for g in local_map.goals.values() if np.all(np.isfinite(g))]
-    return np.array(goals).reshape(-1, 2)
 
 
 def task_penalty(xy: np.ndarray, teammate_goals: np.ndarray, radius: float) -> np.ndarray:
@@ -71,9 +66,8 @@ class CostUtility:
     def __init__(self, w_distance: float = 1.0, w_task: float = 10.0, task_radius: float = 15.0):
         self.w_d, self.w_t, self.radius = w_distance, w_task, task_radius
 
-    def choose(self, obs, env) -> int:
+    def choose(self, obs) -> int:
         fr = obs.frontiers
         d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
-        score = self.w_d * d + self.w_t * task_penalty(
-            fr.xy, teammate_goals(env.local_map(obs.robot)), self.radius)
+        score = self.w_d * d + self.w_t * task_penalty(fr.xy, obs.teammate_goals, self.radius)
         return preferred_exploration(fr, score)

@@ -27,10 +27,9 @@ All candidates advance together, one virtual pose at a time (`predicted_map_gain
 
 import numpy as np
 
-from pipeline.agents.baselines import task_penalty, teammate_goals
-from pipeline.mapping.slam import landmark_key
-from pipeline.mapping.virtual_map import (_inv2, body_to_world, cell_covariance,
-                                          covariance_intersection, jacobians)
+from pipeline.agents.baselines import task_penalty
+from pipeline.geometry import body_to_world, inv2
+from pipeline.mapping.virtual_map import cell_covariance, covariance_intersection, jacobians
 
 
 def propagate_straight(P0: np.ndarray, heading: np.ndarray, n: np.ndarray, q_along: float,
@@ -70,7 +69,7 @@ def landmark_correction(P: np.ndarray, poses: np.ndarray, landmarks: np.ndarray,
     hx, hl = jacobians(np.repeat(poses, L, axis=0), np.tile(landmarks, (K, 1)))
     S = np.diag([sig_b ** 2, sig_r ** 2]) + hl @ np.tile(landmark_cov, (K, 1, 1)) @ \
         np.swapaxes(hl, 1, 2)
-    gain = (np.swapaxes(hx, 1, 2) @ _inv2(S) @ hx).reshape(K, L, 3, 3)
+    gain = (np.swapaxes(hx, 1, 2) @ inv2(S) @ hx).reshape(K, L, 3, 3)
     info = np.linalg.inv(P) + np.einsum("kl,klij->kij", seen.astype(float), gain)
     out = np.linalg.inv(info)
     return np.where(seen.any(axis=1)[:, None, None], out, P)
@@ -118,9 +117,9 @@ def predicted_map_gain(vm, xy: np.ndarray, valid: np.ndarray, heading: np.ndarra
             continue
         pos, ks, cs = np.concatenate(pos), np.concatenate(ks), np.concatenate(cs)
         pose = np.column_stack([xy[ks, j], heading[ks]])
-        obs = _inv2(cell_covariance(pose, P_world[ks, j], vm.centres[cs], sig_b, sig_r))
+        obs = inv2(cell_covariance(pose, P_world[ks, j], vm.centres[cs], sig_b, sig_r))
         local[pos] = covariance_intersection(local[pos], obs)
-    tr = np.einsum("kii->k", _inv2(local)) - np.einsum("kii->k", _inv2(before))
+    tr = np.einsum("kii->k", inv2(local)) - np.einsum("kii->k", inv2(before))
     return np.array([tr[offset[k]:offset[k + 1]].sum() for k in range(K)])
 
 
@@ -133,18 +132,14 @@ class EMPlanner:
         self.w_t, self.w_d, self.radius, self.path_step = w_task, w_distance, task_radius, \
             path_step
 
-    def utilities(self, obs, env) -> np.ndarray:
+    def utilities(self, obs) -> np.ndarray:
         fr, pose = obs.frontiers, obs.pose
         xy, valid, along, heading, dist = path_samples(pose, fr.xy, self.path_step)
         K, S = valid.shape
-        step = env.cfg.motion.step_length
-        q = env.sig.odometry_sigmas(step)
-        sig_b, sig_r = env.sig.bearing_range_sigmas()
-        local = env.local_map(obs.robot)
-        ids = np.flatnonzero(local.landmarks & np.isfinite(env.landmark_xy[:, 0]))
-        lm_xy = env.landmark_xy[ids]
-        lm_cov = env.covariances([landmark_key(j) for j in ids.tolist()]) if len(ids) \
-            else np.empty((0, 2, 2))
+        step = obs.step_length
+        q = obs.noise.odometry_sigmas(step)
+        sig_b, sig_r = obs.noise.bearing_range_sigmas()
+        lm_xy, lm_cov = obs.landmark_xy, obs.landmark_cov
         P = np.broadcast_to(body_to_world(obs.pose_cov, pose[2]), (K, 3, 3)).copy()
         covs = np.zeros((K, S, 3, 3))
         done = np.zeros(K)
@@ -153,14 +148,14 @@ class EMPlanner:
             P = propagate_straight(P, heading, n, q[0], q[2], q[1])
             poses = np.column_stack([xy[:, j], heading])
             P = np.where(valid[:, j, None, None],
-                         landmark_correction(P, poses, lm_xy, lm_cov, env.cfg.sonar.max_range,
+                         landmark_correction(P, poses, lm_xy, lm_cov, obs.sensor_range,
                                              sig_b, sig_r), P)
             covs[:, j] = P
             done = np.where(valid[:, j], along[:, j], done)
-        u_map = predicted_map_gain(env.maps[obs.robot], xy, valid, heading, covs, sig_b, sig_r)
+        u_map = predicted_map_gain(obs.virtual_map, xy, valid, heading, covs, sig_b, sig_r)
         eta = obs.eta
-        u_task = task_penalty(fr.xy, teammate_goals(local), self.radius)
+        u_task = task_penalty(fr.xy, obs.teammate_goals, self.radius)
         return u_map + self.w_t * max(1.0 - eta, 0.0) * u_task + self.w_d * eta * dist
 
-    def choose(self, obs, env) -> int:
-        return int(np.argmin(np.where(obs.frontiers.allowed, self.utilities(obs, env), np.inf)))
+    def choose(self, obs) -> int:
+        return int(np.argmin(np.where(obs.frontiers.allowed, self.utilities(obs), np.inf)))

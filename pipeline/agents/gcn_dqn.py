@@ -20,6 +20,8 @@ from torch_geometric.nn import GCNConv
 from torch_geometric.nn.conv.gcn_conv import gcn_norm
 from torch_geometric.utils import scatter
 
+from pipeline.mapping.graph import ExplorationGraph
+
 N_INPUT = 8  # dist, log trace, one-hot type (current, frontier, other), one-hot frontier kind
 
 
@@ -56,23 +58,26 @@ class NetParams:
     edge_scale: float
 
 
-def prepare(graph: Data, p: NetParams) -> Data:
+def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
     """The network's view of one exploration graph: normalised vertex features and the
     symmetrically normalised adjacency (distance weights, improved self-loops of weight 2) as a
     sparse CSR matrix, plus the frontier and action masks. It depends on the graph alone, not on
     the weights, so it is computed once per decision and stored as is in the replay buffer; PyG's
     batching stacks the adjacencies block-diagonally and every GCN layer is one sparse product."""
     n = graph.num_nodes
-    x = normalise_features(graph.x, p.dist_scale, p.trace_scale, graph.frontier_mask,
-                           getattr(graph, "frontier_kind", None))
-    w = edge_weights(graph.edge_weight, p.edge_scale)
-    ei, w = gcn_norm(graph.edge_index, w, n, improved=True, add_self_loops=True)
+    frontier_mask = torch.as_tensor(graph.frontier_mask, dtype=torch.bool)
+    x = normalise_features(torch.as_tensor(graph.x, dtype=torch.float32), p.dist_scale,
+                           p.trace_scale, frontier_mask,
+                           torch.as_tensor(graph.frontier_kind, dtype=torch.int64))
+    w = edge_weights(torch.as_tensor(graph.edge_weight, dtype=torch.float32), p.edge_scale)
+    ei, w = gcn_norm(torch.as_tensor(graph.edge_index, dtype=torch.int64), w, n, improved=True,
+                     add_self_loops=True)
     with warnings.catch_warnings():  # torch flags its CSR layout as beta, once per process
         warnings.simplefilter("ignore", UserWarning)
         adj_t = torch.sparse_coo_tensor(ei.flip(0), w, (n, n),
                                         check_invariants=False).coalesce().to_sparse_csr()
-    return Data(x=x, adj_t=adj_t, frontier_mask=graph.frontier_mask,
-                action_mask=graph.action_mask, num_nodes=n)
+    return Data(x=x, adj_t=adj_t, frontier_mask=frontier_mask,
+                action_mask=torch.as_tensor(graph.action_mask, dtype=torch.bool), num_nodes=n)
 
 
 def batch_graphs(graphs: list[Data]) -> Batch:
@@ -94,14 +99,19 @@ def masked_frontier_q(q: torch.Tensor, batch: Batch | Data) -> tuple[torch.Tenso
     return qf, gid
 
 
+def frontier_offsets(gid: torch.Tensor, n_graphs: int) -> torch.Tensor:
+    """Row of each graph's first frontier in the stacked frontier list (graph ids `gid`)."""
+    first = torch.zeros(n_graphs, dtype=torch.long)
+    first[1:] = torch.cumsum(torch.bincount(gid, minlength=n_graphs), 0)[:-1]
+    return first
+
+
 def greedy_actions(q: torch.Tensor, batch: Batch | Data) -> tuple[torch.Tensor, torch.Tensor]:
     """(action index within each graph's frontier list, its Q) of the masked argmax per graph."""
     qf, gid = masked_frontier_q(q, batch)
     n_graphs = int(gid.max()) + 1 if len(gid) else 0
     best = scatter(qf, gid, dim=0, dim_size=n_graphs, reduce="max")
-    first = torch.zeros(n_graphs, dtype=torch.long)
-    counts = torch.bincount(gid, minlength=n_graphs)
-    first[1:] = torch.cumsum(counts, 0)[:-1]
+    first = frontier_offsets(gid, n_graphs)
     idx = torch.arange(len(qf))
     is_best = qf == best[gid]
     # lowest frontier index among ties
@@ -118,10 +128,7 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_online: to
     pick = next_q_online if double else next_q_target
     a_star, _ = greedy_actions(pick, next_batch)
     qf_t, gid = masked_frontier_q(next_q_target, next_batch)
-    counts = torch.bincount(gid, minlength=len(reward))
-    first = torch.zeros(len(reward), dtype=torch.long)
-    first[1:] = torch.cumsum(counts, 0)[:-1]
-    value = qf_t[first + a_star]
+    value = qf_t[frontier_offsets(gid, len(reward)) + a_star]
     return reward + gamma * (1.0 - terminated) * value
 
 
@@ -312,10 +319,7 @@ class DQN:
                 target[idx] = td_targets(reward[idx], term[idx], self.q(nxt), nxt,
                                          self.target(nxt), gamma[idx], self.p.double)
         qf, gid = masked_frontier_q(self.q(states), states)
-        counts = torch.bincount(gid, minlength=len(batch))
-        first = torch.zeros(len(batch), dtype=torch.long)
-        first[1:] = torch.cumsum(counts, 0)[:-1]
-        q_taken = qf[first + action]
+        q_taken = qf[frontier_offsets(gid, len(batch)) + action]
         loss = F.smooth_l1_loss(q_taken, target)
         self.opt.zero_grad()
         loss.backward()

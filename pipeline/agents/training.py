@@ -19,7 +19,7 @@ from scipy.stats import bootstrap
 from pipeline.agents.baselines import NearestFrontier, RandomFrontier
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, ReplayBuffer, Transition,
                                      greedy_actions, prepare)
-from pipeline.config import Config
+from pipeline.config import Config, params_from
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
 from pipeline.sim.rollout import run_episode
@@ -27,28 +27,18 @@ from pipeline.sim.world import generate_map
 
 
 def reward_params(cfg: Config) -> RewardParams:
-    r, e = cfg.train.reward, cfg.sim.episode
-    return RewardParams(r_step=r.r_step, r_end=r.r_end, r_goal=r.r_goal, r_incre=r.r_incre,
-                        sigma_max=e.sigma_max, eta_min=e.eta_min, alpha=r.alpha, beta=r.beta,
-                        delta_sigma_min=r.delta_sigma_min)
+    e = cfg.sim.episode
+    return params_from(RewardParams, cfg.train.reward, sigma_max=e.sigma_max, eta_min=e.eta_min)
 
 
 def net_params(cfg: Config) -> NetParams:
-    n = cfg.train.net
-    return NetParams(hidden=n.hidden, layers=n.layers, dist_scale=n.dist_scale,
-                     trace_scale=n.trace_scale, edge_scale=n.edge_scale)
+    return params_from(NetParams, cfg.train.net)
 
 
 def dqn_params(cfg: Config) -> DQNParams:
     d = cfg.train.dqn
-    return DQNParams(lr=d.lr, gamma=d.gamma, batch_size=d.batch_size, buffer_size=d.buffer_size,
-                     learning_starts=d.learning_starts, train_every=d.train_every,
-                     target_every=d.target_every, max_grad_norm=d.max_grad_norm,
-                     eps_start=d.eps_start, eps_end=d.eps_end,
-                     eps_decay_decisions=int(d.eps_fraction * cfg.train.decisions),
-                     double=d.double, lr_end_fraction=d.lr_end_fraction,
-                     lr_decay_decisions=cfg.train.decisions, explore_guide=d.explore_guide,
-                     n_step=d.n_step, discount=d.discount)
+    return params_from(DQNParams, d, eps_decay_decisions=int(d.eps_fraction * cfg.train.decisions),
+                       lr_decay_decisions=cfg.train.decisions)
 
 
 def training_world(cfg: Config, k: int, base_seed: int | None = None):
@@ -71,7 +61,7 @@ class GreedyPolicy:
         self.q = q
 
     @torch.no_grad()
-    def choose(self, obs, env) -> int:
+    def choose(self, obs) -> int:
         g = prepare(obs.graph, self.q.p)
         a, _ = greedy_actions(self.q(g), g)
         return int(a[0])
@@ -82,9 +72,9 @@ class _EpsilonGreedy:
         self.t = trainer
         self.guide = NearestFrontier()
 
-    def choose(self, obs, env) -> int:
+    def choose(self, obs) -> int:
         eps = self.t.dqn.epsilon(self.t.decisions)
-        guide = self.guide.choose(obs, env) if self.t.p.explore_guide > 0 else None
+        guide = self.guide.choose(obs) if self.t.p.explore_guide > 0 else None
         return self.t.dqn.act(self.t.prepared(obs.graph), eps, self.t.rng, guide)
 
 

@@ -153,11 +153,16 @@ def find_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmark_ids: np.ndarra
                      allowed=action_mask(xy, kind, teammate_goals, p.claim_radius))
 
 
+def finite_goals(goals: dict[int, np.ndarray]) -> np.ndarray:
+    """(k, 2) the teammates' goals that are set (a robot between goals sends NaN)."""
+    return np.array([g for g in goals.values() if np.all(np.isfinite(g))]).reshape(-1, 2)
+
+
 def action_mask(xy: np.ndarray, kind: np.ndarray, teammate_goals: dict[int, np.ndarray],
                 claim_radius: float) -> np.ndarray:
     """False for the exploration frontiers within `claim_radius` of a teammate's goal; all True
     when that leaves nothing allowed."""
-    goals = np.array([g for g in teammate_goals.values() if np.all(np.isfinite(g))]).reshape(-1, 2)
+    goals = finite_goals(teammate_goals)
     allowed = np.ones(len(xy), bool)
     if len(goals) and len(xy):
         d = np.linalg.norm(xy[:, None] - goals[None], axis=-1).min(axis=1)

@@ -1,4 +1,5 @@
-"""The exploration graph of one decision, as a `torch_geometric.data.Data` (the paper's §III-C).
+"""The exploration graph of one decision (the paper's §III-C), as numpy arrays: the learned policy
+turns it into tensors (`pipeline.agents.gcn_dqn.prepare`), so the simulator never imports torch.
 
 Vertices, in this order: the deciding robot's current pose (row 0); historical poses (keyframes
 of the robot and of the teammates it knows, each teammate's newest known pose included);
@@ -16,14 +17,29 @@ Edges, undirected (both directions stored), weighted by the Euclidean distance b
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-from torch_geometric.data import Data
 
 from pipeline.mapping.frontiers import EXPLORATION, RENDEZVOUS, REVISIT, Frontiers
 
 TYPE_CURRENT, TYPE_FRONTIER, TYPE_OTHER = 1, 2, 3
 EDGE_POSE_POSE, EDGE_POSE_LANDMARK, EDGE_EXPLORE, EDGE_REVISIT, EDGE_RENDEZVOUS = range(5)
-N_FEATURES = 3
+
+
+@dataclass(frozen=True)
+class ExplorationGraph:
+    """One decision's graph: N vertices (the module docstring's order), E directed edges (each
+    undirected edge in both directions), F frontiers (the last F vertices, in action order)."""
+    x: np.ndarray              # (N, 3) float: v_dist (m), v_trace (m^2), v_type
+    edge_index: np.ndarray     # (2, E) int64: source and target vertex
+    edge_weight: np.ndarray    # (E,) float: edge length, m
+    edge_type: np.ndarray      # (E,) int64: EDGE_* of each edge
+    pos: np.ndarray            # (N, 2) vertex positions, m (world frame, estimated)
+    frontier_mask: np.ndarray  # (N,) bool: frontier vertices
+    action_mask: np.ndarray    # (F,) bool: frontiers the action mask allows
+    frontier_kind: np.ndarray  # (F,) int64: EXPLORATION, REVISIT or RENDEZVOUS
+
+    @property
+    def num_nodes(self) -> int:
+        return len(self.x)
 
 
 @dataclass
@@ -40,7 +56,7 @@ class GraphInput:
     frontiers: Frontiers
 
 
-def build_graph(g: GraphInput) -> Data:
+def build_graph(g: GraphInput) -> ExplorationGraph:
     cur = np.asarray(g.current[:2], float)
     offsets = np.cumsum([1] + [len(t) for t in g.trajectories])
     n_pose = int(offsets[-1])
@@ -91,15 +107,8 @@ def build_graph(g: GraphInput) -> Data:
     x = np.column_stack([np.linalg.norm(xy - cur, axis=1), trace, vtype])
     mask = np.zeros(N, bool)
     mask[fr0:] = True
-    return Data(
-        x=torch.as_tensor(x, dtype=torch.float32),
-        edge_index=torch.as_tensor(np.stack([np.r_[s, d], np.r_[d, s]])),
-        edge_weight=torch.as_tensor(np.r_[w, w], dtype=torch.float32),
-        edge_type=torch.as_tensor(np.r_[et, et]),
-        pos=torch.as_tensor(xy, dtype=torch.float32),
-        frontier_mask=torch.as_tensor(mask),
-        action_mask=torch.as_tensor(g.frontiers.allowed, dtype=torch.bool),
-        frontier_xy=torch.as_tensor(g.frontiers.xy, dtype=torch.float32),
-        frontier_kind=torch.as_tensor(g.frontiers.kind, dtype=torch.int64),
-        frontier_owner=torch.as_tensor(g.frontiers.owner, dtype=torch.int64),
-    )
+    return ExplorationGraph(
+        x=x, edge_index=np.stack([np.r_[s, d], np.r_[d, s]]), edge_weight=np.r_[w, w],
+        edge_type=np.r_[et, et], pos=xy, frontier_mask=mask,
+        action_mask=np.asarray(g.frontiers.allowed, bool),
+        frontier_kind=np.asarray(g.frontiers.kind, np.int64))

@@ -206,12 +206,6 @@ class TeamSlam:
     def covariance(self, key: int) -> np.ndarray:
         return self.isam.marginalCovariance(key)
 
-    def pose_covariance(self, robot: int, index: int) -> np.ndarray:
-        return self.isam.marginalCovariance(pose_key(robot, index))
-
-    def landmark_covariance(self, j: int) -> np.ndarray:
-        return self.isam.marginalCovariance(landmark_key(j))
-
     def marginals(self) -> gtsam.Marginals:
         """A joint `gtsam.Marginals` over the whole current graph (for many covariances at once)."""
         return gtsam.Marginals(self.isam.getFactorsUnsafe(), self.isam.calculateEstimate())
@@ -223,11 +217,3 @@ def replay(updates, params: SlamParams) -> gtsam.ISAM2:
     for graph, values in updates:
         isam.update(graph, values)
     return isam
-
-
-def rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
-    """Root mean square of the position errors of matched rows (..., >=2); NaN for no rows."""
-    if len(estimate) == 0:
-        return float("nan")
-    d = np.asarray(estimate)[..., :2] - np.asarray(truth)[..., :2]
-    return float(np.sqrt(np.mean(np.sum(d * d, axis=-1))))

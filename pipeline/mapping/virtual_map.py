@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry import body_to_world, det2, inv2
+
 LOGODDS_FREE = float(np.log(0.3 / 0.7))
 LOGODDS_OCC = float(np.log(0.7 / 0.3))
 LOGODDS_MIN = float(np.log(0.05 / 0.95))
@@ -74,17 +76,6 @@ def jacobians(pose: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndar
     return hx, hl
 
 
-def body_to_world(cov_body: np.ndarray, theta) -> np.ndarray:
-    """Pose2 covariances in gtsam's body-frame tangent space, expressed in world (x, y, theta);
-    (3, 3) with a scalar theta, or (K, 3, 3) with (K,) thetas."""
-    theta = np.asarray(theta, float)
-    c, s = np.cos(theta), np.sin(theta)
-    J = np.zeros(theta.shape + (3, 3))
-    J[..., 0, 0], J[..., 0, 1], J[..., 1, 0], J[..., 1, 1] = c, -s, s, c
-    J[..., 2, 2] = 1.0
-    return J @ cov_body @ np.swapaxes(J, -1, -2)
-
-
 def cell_covariance(pose: np.ndarray, pose_cov_world: np.ndarray, points: np.ndarray,
                     sigma_bearing: float, sigma_range: float) -> np.ndarray:
     """Sigma_obs = H_l^+ (H_x Sigma_x H_x^T + R) H_l^+^T for every point (K, 2) -> (K, 2, 2).
@@ -100,28 +91,14 @@ def cell_covariance(pose: np.ndarray, pose_cov_world: np.ndarray, points: np.nda
     return np.einsum("kij,kjl,kml->kim", hl_pinv, inner, hl_pinv)
 
 
-def _det2(m: np.ndarray) -> np.ndarray:
-    return m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]
-
-
-def _inv2(m: np.ndarray) -> np.ndarray:
-    d = _det2(m)
-    out = np.empty_like(m)
-    out[..., 0, 0] = m[..., 1, 1] / d
-    out[..., 1, 1] = m[..., 0, 0] / d
-    out[..., 0, 1] = -m[..., 0, 1] / d
-    out[..., 1, 0] = -m[..., 1, 0] / d
-    return out
-
-
 def ci_weight(I0: np.ndarray, I1: np.ndarray) -> np.ndarray:
     """The weight w in [0, 1] maximising det(w I0 + (1 - w) I1) (Wang & Englot), for (..., 2, 2).
 
     With a = |I0|, b = |I1|, c = a tr(I0^-1 I1): det = w^2 a + (1-w)^2 b + w(1-w) c, stationary at
     w* = (2b - c) / (2d), d = a + b - c; a maximum inside [0, 1] when d < 0, else the better end.
     """
-    a, b = _det2(I0), _det2(I1)
-    c = a * np.einsum("...ij,...ji->...", _inv2(I0), I1)
+    a, b = det2(I0), det2(I1)
+    c = a * np.einsum("...ij,...ji->...", inv2(I0), I1)
     d = a + b - c
     tiny = np.abs(d) <= 1e-12 * np.maximum(a + b, 1e-300)
     w = np.where(tiny, 0.5, (2.0 * b - c) / np.where(tiny, 1.0, 2.0 * d))
@@ -205,7 +182,7 @@ class VirtualMap:
     def _obs_info(self, idx: np.ndarray, pose: np.ndarray, cov_body: np.ndarray) -> np.ndarray:
         cov = cell_covariance(pose, body_to_world(cov_body, pose[2]), self.centres[idx],
                               self.p.sigma_bearing, self.p.sigma_range)
-        return _inv2(cov)
+        return inv2(cov)
 
     def _fold(self, idx: np.ndarray, pose: np.ndarray, cov_body: np.ndarray) -> None:
         self.info[idx] = covariance_intersection(self.info[idx], self._obs_info(idx, pose,
@@ -255,7 +232,7 @@ class VirtualMap:
         if len(cells) == 0:
             return
         C = body_to_world(covs, poses[:, 2])
-        info_obs = _inv2(cell_covariance(poses[obs], C[obs], self.centres[cells],
+        info_obs = inv2(cell_covariance(poses[obs], C[obs], self.centres[cells],
                                          self.p.sigma_bearing, self.p.sigma_range))
         order = np.argsort(cells, kind="stable")
         sc = cells[order]
@@ -276,13 +253,63 @@ class VirtualMap:
 
     def covariances(self, idx: np.ndarray | None = None) -> np.ndarray:
         info = self.info if idx is None else self.info[idx]
-        return _inv2(info)
+        return inv2(info)
 
     def a_optimality(self) -> tuple[float, float]:
         """Sum and mean over cells of the trace of the cell covariance."""
         tr = np.einsum("kii->k", self.covariances())
         return float(tr.sum()), float(tr.mean())
 
-    def d_optimality(self) -> float:
-        """Mean over cells of log det of the cell covariance."""
-        return float(np.mean(np.log(_det2(self.covariances()))))
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
+class VirtualMapView:
+    """A read-only view of a `VirtualMap` (what a planner may read): its geometry, its layers as
+    non-writeable arrays, and its summaries. It follows the map it views."""
+
+    def __init__(self, vm: VirtualMap):
+        self._vm = vm
+
+    @property
+    def params(self) -> VirtualMapParams:
+        return self._vm.p
+
+    @property
+    def nx(self) -> int:
+        return self._vm.nx
+
+    @property
+    def centres(self) -> np.ndarray:
+        return _read_only(self._vm.centres)
+
+    @property
+    def info(self) -> np.ndarray:
+        """(cells, 2, 2) information matrices of the covariance layer."""
+        return _read_only(self._vm.info)
+
+    @property
+    def logodds(self) -> np.ndarray:
+        return _read_only(self._vm.logodds)
+
+    def cells_in_range(self, xy: np.ndarray) -> np.ndarray:
+        return self._vm.cells_in_range(xy)
+
+    def cell_of(self, xy: np.ndarray) -> np.ndarray:
+        return self._vm.cell_of(xy)
+
+    def explored(self) -> np.ndarray:
+        return self._vm.explored()
+
+    def exploration_ratio(self) -> float:
+        return self._vm.exploration_ratio()
+
+    def covariances(self, idx: np.ndarray | None = None) -> np.ndarray:
+        return self._vm.covariances(idx)
+
+    def a_optimality(self) -> tuple[float, float]:
+        return self._vm.a_optimality()
+

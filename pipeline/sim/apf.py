@@ -22,7 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from pipeline.sim.robot import wrap
+from pipeline.geometry import wrap
 
 
 @dataclass(frozen=True)
@@ -70,11 +70,6 @@ def _score(points: np.ndarray, goal: np.ndarray, landmarks: np.ndarray, radius: 
     return u, safe
 
 
-def potential(points, goal, landmarks, radius, size, others, p: ApfParams) -> np.ndarray:
-    """U at each of `points` (K, 2)."""
-    return _score(np.asarray(points, float), goal, landmarks, radius, size, others, p)[0]
-
-
 def plan(pose: np.ndarray, goal: np.ndarray, landmarks: np.ndarray, radius: float, size: float,
          others: np.ndarray, p: ApfParams) -> tuple[float, float]:
     """The next (turn, distance) for a robot at `pose` heading for `goal`.
@@ -102,11 +97,6 @@ def plan(pose: np.ndarray, goal: np.ndarray, landmarks: np.ndarray, radius: floa
     # Every move is blocked: turn in place toward the goal.
     want = math.atan2(goal[1] - pose[1], goal[0] - pose[0])
     return float(np.sign(wrap(want - pose[2])) or 1.0) * p.max_turn, 0.0
-
-
-def is_safe(points, landmarks, radius, size, others, p: ApfParams) -> np.ndarray:
-    """Whether each of `points` (K, 2) keeps the safety margins."""
-    return _score(np.asarray(points, float), np.zeros(2), landmarks, radius, size, others, p)[1]
 
 
 class ProgressMonitor:

@@ -14,42 +14,13 @@ import math
 
 import numpy as np
 
+from pipeline.geometry import between, between1, wrap, wrap1
 from pipeline.noise import NoiseModel
-
-
-def wrap(a):
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The pose of b in the frame of a (as gtsam's Pose2.between), for (..., 3) arrays."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap(b[..., 2] - a[..., 2])], axis=-1)
-
-
-def compose(a: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """a ⊕ d: the pose d given in the frame of a, in the world frame (gtsam's Pose2.compose)."""
-    a, d = np.asarray(a, float), np.asarray(d, float)
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    return np.stack([a[..., 0] + c * d[..., 0] - s * d[..., 1],
-                     a[..., 1] + s * d[..., 0] + c * d[..., 1],
-                     wrap(a[..., 2] + d[..., 2])], axis=-1)
-
-
-def between1(a, b) -> np.ndarray:
-    """`between` for two single poses, in scalar arithmetic (the per-step hot path)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    dth = (b[2] - a[2] + math.pi) % (2.0 * math.pi) - math.pi
-    return np.array([c * dx + s * dy, -s * dx + c * dy, dth])
 
 
 def move(pose: np.ndarray, turn: float, distance: float) -> np.ndarray:
     """Turn by `turn` rad, then advance `distance` m along the new heading."""
-    th = (pose[2] + turn + math.pi) % (2.0 * math.pi) - math.pi
+    th = wrap1(pose[2] + turn)
     return np.array([pose[0] + distance * math.cos(th), pose[1] + distance * math.sin(th), th])
 
 
@@ -63,12 +34,12 @@ def odometry(prev: np.ndarray, new: np.ndarray, distance: float, noise: NoiseMod
     a = noise.accel(distance)
     if noise.isotropic:
         z += noise.draw(np.array([a, a, noise.gyro_bound]), u)
-        z[2] = (z[2] + math.pi) % (2.0 * math.pi) - math.pi
+        z[2] = wrap1(z[2])
         return z
     th = z[2] + float(noise.draw(noise.gyro_bound, u[2]))
     w = float(noise.draw(a, u[0]))
     return np.array([z[0] + w * math.cos(th), z[1] + w * math.sin(th),
-                     (th + math.pi) % (2.0 * math.pi) - math.pi])
+                     wrap1(th)])
 
 
 def sonar(pose: np.ndarray, landmarks: np.ndarray, max_range: float, noise: NoiseModel,

@@ -2,9 +2,10 @@
 policy picks one of its frontiers; each robot's transition runs from one decision to its next.
 
 `run_episode` is shared by training and evaluation. A policy is any object with
-`choose(obs, env) -> int` (the index of a frontier in `obs.frontiers`); it may also have
-`reset(env)`, called once per episode. Per-decision records and completed transitions go to the
-callbacks; the episode's summary comes back.
+`choose(obs) -> int` (the index of a frontier in `obs.frontiers`; `pipeline.sim.observation`);
+it may also have `reset(seed)`, called with the episode seed before the first decision.
+Per-decision records, completed transitions and the decisions themselves go to the callbacks;
+the episode's summary comes back.
 """
 
 import time
@@ -14,7 +15,7 @@ from typing import Callable
 import numpy as np
 
 from pipeline.mapping.frontiers import TYPE_NAMES
-from pipeline.mapping.virtual_map import body_to_world
+from pipeline.geometry import body_to_world
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams, reward
 
@@ -61,17 +62,21 @@ def _decision_record(env: TeamEnv, r: int, obs, action: int, seconds: float,
         "ex": float(e["current_error"][r, 0]), "ey": float(e["current_error"][r, 1]),
         "etheta": float(e["current_error"][r, 2]), "theta_est": float(obs.pose[2]),
         "cxx": float(cov[0, 0]), "cxy": float(cov[0, 1]), "cyy": float(cov[1, 1]),
-        "ctt": float(cov[2, 2]), "map_aopt": env.maps[r].a_optimality()[1],
+        "ctt": float(cov[2, 2]), "map_aopt": obs.virtual_map.a_optimality()[1],
         "decision_ms": 1e3 * seconds,
     }
 
 
 def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
                 on_transition: Callable[[RobotTransition], None] | None = None,
-                keep_records: bool = False) -> EpisodeSummary:
+                keep_records: bool = False,
+                on_decision: Callable[[TeamEnv, object, int, int], None] | None = None
+                ) -> EpisodeSummary:
+    """Run one episode of `policy` from `env.reset(seed)`. `on_decision(env, obs, action, k)` is
+    called after the k-th decision (k from 0), before the team moves."""
     ready, _ = env.reset(seed=seed)
     if hasattr(policy, "reset"):
-        policy.reset(env)
+        policy.reset(seed)
     n = env.n
     returns = np.zeros(n)
     pending: dict[int, tuple] = {}   # robot -> (graph, action, d, s, sigma, t) at its decision
@@ -95,10 +100,12 @@ def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
             obs = env.observe(r)
             if r in pending:
                 close(r, obs.graph, terminated=False)
-            action = int(policy.choose(obs, env))
+            action = int(policy.choose(obs))
             seconds = time.perf_counter() - t0
             if not 0 <= action < len(obs.frontiers):
                 raise ValueError(f"policy chose frontier {action} of {len(obs.frontiers)}")
+            if on_decision is not None:
+                on_decision(env, obs, action, decisions)
             goals[r] = obs.frontiers.xy[action]
             pending[r] = (obs.graph, action, float(env.distance[r]), env.explored_area(r),
                           float(env.last_errors["sigma"][r]), env.t)

@@ -56,17 +56,7 @@ def _bench_env(cfg: Config, record: bool) -> TeamEnv:
         cfg.sim, team_size=BENCH_TEAM,
         episode=dataclasses.replace(cfg.sim.episode, max_steps=BENCH_STEPS, sigma_max=1e9,
                                     eta_min=1.0))
-    env = TeamEnv(world, sim, record_slam=record)
-    env.map_seconds = []
-    update = env._update_maps
-
-    def timed(prev_trace):
-        t0 = time.perf_counter()
-        update(prev_trace)
-        env.map_seconds.append(time.perf_counter() - t0)
-
-    env._update_maps = timed
-    return env
+    return TeamEnv(world, sim, record_slam=record, time_maps=True)
 
 
 def run_nf_episode(cfg: Config):
@@ -118,16 +108,16 @@ def rows(cfg: Config) -> list[tuple[str, float, str, str, str]]:
     envs = []
     t_all = _median_time(lambda: envs.append(run_episode(cfg)), repeats)
     env = envs[-1]
-    t_maps = statistics.median([sum(e.map_seconds) for e in envs])
+    t_maps = statistics.median([sum(e.knowledge.map_seconds) for e in envs])
     t_sim = t_all - t_maps
     steps = BENCH_TEAM * env.t
-    t_floor = _median_time(lambda: replay(env.slam.updates, env.slam_params), repeats)
+    t_floor = _median_time(lambda: replay(env.knowledge.slam.updates, env.slam_params), repeats)
     out.append(("sim+SLAM episode", steps / t_sim, "robot-steps/s", ">= 1000", ""))
     out.append(("SLAM-only floor (replay)", steps / t_floor, "robot-steps/s", "", ""))
     out.append(("sim+SLAM / floor time", t_sim / t_floor, "x", "<= 3", ""))
     out.append(("sim+SLAM per team step", 1e3 * t_sim / env.t, "ms", "", ""))
 
-    slam = env.slam
+    slam = env.knowledge.slam
     keys = [pose_key(r, i) for r in range(slam.n) for i in range(slam.n_poses[r])]
     keys += [landmark_key(j) for j in sorted(slam.landmarks)]
 
@@ -147,7 +137,7 @@ def rows(cfg: Config) -> list[tuple[str, float, str, str, str]]:
                 f"{t_joint / t_key:.2f}x the per-key time"))
 
     nf_env, obs_seconds = run_nf_episode(cfg)
-    map_ms = 1e3 * np.array(nf_env.map_seconds)
+    map_ms = 1e3 * np.array(nf_env.knowledge.map_seconds)
     out.append(("virtual-map update per team step, median", float(np.median(map_ms)), "ms",
                 "<= 0.5", f"mean {map_ms.mean():.3f} ms"))
     obs_ms = 1e3 * np.array(obs_seconds)
@@ -163,7 +153,7 @@ def rebuild_prediction(env, obs) -> np.ndarray:
     import gtsam
 
     from pipeline.mapping.slam import landmark_key, pose_key
-    slam, r = env.slam, obs.robot
+    slam, r = env.knowledge.slam, obs.robot
     base_graph = slam.isam.getFactorsUnsafe()
     base_values = slam.isam.calculateEstimate()
     out = []
@@ -185,7 +175,7 @@ def rebuild_prediction(env, obs) -> np.ndarray:
             prev, x = key, nxt
             # the landmarks in range of every waypoint, as the predecessor's EM does
             for j, p in lms.items():
-                if np.hypot(p[0] - x.x(), p[1] - x.y()) <= env.cfg.sonar.max_range:
+                if np.hypot(p[0] - x.x(), p[1] - x.y()) <= obs.sensor_range:
                     graph.add(gtsam.BearingRangeFactor2D(prev, landmark_key(j), x.bearing(p),
                                                          x.range(p), slam.noise.bearing_range))
         isam = gtsam.ISAM2()
@@ -213,7 +203,7 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
         goals = {}
         for r in ready:
             obs = env.observe(r)
-            goals[r] = obs.frontiers.xy[nf.choose(obs, env)]
+            goals[r] = obs.frontiers.xy[nf.choose(obs)]
         ready, term, trunc, _ = env.step(goals)
         if term or trunc:
             break
@@ -226,11 +216,10 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
     for name, pol in methods:
         times = []
         for _ in range(max(5, 5 * repeats)):
-            env._cov_cache_step = -1  # a fresh decision each time: no covariance reuse
-            env.material_step = env.t
+            env.knowledge.forget_covariances()  # a fresh decision each time: no reuse
             t0 = time.perf_counter()
             obs = env.observe(0)
-            pol.choose(obs, env)
+            pol.choose(obs)
             times.append(time.perf_counter() - t0)
         ms = 1e3 * np.array(times)
         target = "<= 5" if name == "learned" else ""
@@ -238,7 +227,7 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
                     target, f"p95 {np.percentile(ms, 95):.2f} ms"))
     obs = env.observe(0)
     em = EMPlanner(**planner_params("em", cfg.planners))
-    t_em = _median_time(lambda: em.choose(obs, env), max(3, repeats))
+    t_em = _median_time(lambda: em.choose(obs), max(3, repeats))
     t_rebuild = _median_time(lambda: rebuild_prediction(env, obs), 1)
     out.append((f"EM prediction, {len(obs.frontiers)} candidates", 1e3 * t_em, "ms", "", ""))
     out.append(("rebuild iSAM2 + Marginals per candidate", 1e3 * t_rebuild, "ms", "", ""))

@@ -24,7 +24,7 @@ from pipeline.config import Config
 from pipeline.evaluation import PAPER_NOISE, grid, replay
 from pipeline.mapping.frontiers import TYPE_NAMES
 from pipeline.stages import maps as maps_stage
-from pipeline.stages.evaluate import needs_policy
+from pipeline.stages.evaluate import EXECUTION_KEYS, needs_policy
 
 
 def _save(fig, out: Path, name: str, dpi: int) -> None:
@@ -136,5 +136,5 @@ STAGE = Stage(name="figures", area="results", sections=("figures", "sim", "evalu
               inputs=figures_inputs,
               code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py",
                     "methods.py", "agents", "sim", "mapping", "noise.py"),
-              run=run, exclude=("evaluate.executor", "evaluate.workers", "evaluate.scheduler"),
+              run=run, exclude=EXECUTION_KEYS,
               publish="paper_figs")

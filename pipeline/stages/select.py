@@ -27,7 +27,7 @@ from pipeline.agents.training import (GreedyPolicy, heldout_returns, learning_ev
 from pipeline.analysis.learning import curve_evidence
 from pipeline.cache import Stage
 from pipeline.config import Config
-from pipeline.stages.train import LEARNER_CODE
+from pipeline.stages.train import LEARNER_CODE, NOT_READ
 
 
 def candidates(train_dir: Path) -> list[tuple[str, Path]]:
@@ -64,4 +64,5 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 
 
 STAGE = Stage(name="select", area="results", sections=("maps", "sim", "train", "select"),
-              inputs=("train",), code=("stages/select.py", *LEARNER_CODE), run=run)
+              inputs=("train",), code=("stages/select.py", *LEARNER_CODE), run=run,
+              exclude=NOT_READ)

@@ -95,6 +95,10 @@ def evidence(cfg: Config, trainer: Trainer) -> dict:
             "updates": trainer.dqn.updates}
 
 
+# Training maps are generated from train.map_base_seed with the maps section's generator: the
+# evaluation maps' count and seed are not read.
+NOT_READ = ("maps.count", "maps.base_seed")
+
 STAGE = Stage(name="train", area="results", sections=("maps", "sim", "train"), inputs=(),
               code=("stages/train.py", *LEARNER_CODE),
-              run=run, resumable=True)
+              run=run, resumable=True, exclude=NOT_READ)

@@ -1,0 +1,261 @@
+"""What the team knows: the SLAM solution, what each robot has heard from its teammates, the
+landmarks each robot knows and each robot's virtual map; and, from those, a robot's observation
+at a decision (`observe`). Nothing here reads the ground truth, except that the comm model's
+range check is handed the true positions.
+
+The SLAM is one joint iSAM2 over every robot's factors; "what robot r knows" is the part of it r
+has heard of (its own poses, the teammates' poses up to their newest message, the landmarks known
+to r or relayed to it). With perfect communication the whole team shares one virtual map.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.mapping.frontiers import FrontierParams, find_frontiers, finite_goals
+from pipeline.mapping.graph import GraphInput, build_graph
+from pipeline.mapping.slam import (SlamParams, TeamSlam, decode_pose_keys, landmark_key, pose_key,
+                                   pose_keys)
+from pipeline.mapping.virtual_map import VirtualMap, VirtualMapParams, VirtualMapView
+from pipeline.noise import NoiseModel
+from pipeline.sim.comms import CommParams, Comms
+from pipeline.sim.observation import Observation
+
+
+@dataclass(frozen=True)
+class Broadcast:
+    """What a robot broadcasts each step: how much of its trajectory and which landmarks it knows,
+    and its current goal. Positions are read from the SLAM estimate when used."""
+    n_poses: int
+    landmarks: np.ndarray   # (L,) bool: landmarks this robot knows (own or relayed)
+    goal: np.ndarray        # (2,), NaN when it has none
+
+
+@dataclass
+class LocalMap:
+    """What one robot knows: how many poses of each robot, and which landmarks."""
+    n_poses: np.ndarray     # (n,) poses known per robot (its own: all of them)
+    landmarks: np.ndarray   # (L,) bool
+    goals: dict[int, np.ndarray] = field(default_factory=dict)  # teammates' goals it heard of
+
+
+class TeamKnowledge:
+    def __init__(self, n: int, n_landmarks: int, noise: NoiseModel, slam: SlamParams,
+                 comms: CommParams, comm_rng: np.random.Generator, vm: VirtualMapParams,
+                 frontiers: FrontierParams, keyframe_every: int, sensor_range: float,
+                 step_length: float, record_slam: bool = False, time_maps: bool = False):
+        self.n, self.noise, self.comm_params = n, noise, comms
+        self.vm_params, self.frontier_params = vm, frontiers
+        self.keyframe_every = keyframe_every
+        self.sensor_range, self.step_length = sensor_range, step_length
+        self.comms = Comms(n, comms, comm_rng)
+        self.slam = TeamSlam(n, noise, slam, record=record_slam)
+        self.t = 0
+        self.goals = np.full((n, 2), np.nan)
+        self.seen = np.zeros((n, n_landmarks), bool)      # landmarks each robot observed itself
+        self.known_lm = np.zeros((n, n_landmarks), bool)  # own + relayed by teammates
+        self.landmark_xy = np.full((n_landmarks, 2), np.nan)  # newest estimate of each landmark
+        self.lm_obs = [([], []) for _ in range(n)]   # per robot: (pose indices, landmark ids)
+        self.team_map = VirtualMap(vm)
+        self.maps = ([self.team_map] * n if comms.perfect
+                     else [VirtualMap(vm) for _ in range(n)])
+        self.ingested = np.zeros((n, n), int)  # poses of robot s folded into robot r's map
+        self.own_seen = np.zeros((n, self.team_map.nx ** 2), bool)  # cells each robot sensed
+        self.material_step = 0                 # last step whose update shrank a pose materially
+        self._cov_cache: dict[int, np.ndarray] = {}
+        self._cov_cache_step = 0
+        # seconds of each virtual-map update, when asked for (the benchmark)
+        self.map_seconds: list[float] | None = [] if time_maps else None
+
+    # -- measurements in -------------------------------------------------------------------------
+    def start(self, start0: np.ndarray, observed: np.ndarray, z: np.ndarray) -> None:
+        """Robot 0's prior and its first rendezvous observations (`TeamSlam.initialize`)."""
+        self.slam.initialize(start0, observed, z)
+
+    def add_odometry(self, r: int, z: np.ndarray, distance: float) -> None:
+        self.slam.add_odometry(r, z, distance)
+
+    def add_rendezvous(self, a: int, b: int, z: np.ndarray) -> None:
+        self.slam.add_rendezvous(a, b, z)
+
+    def add_landmarks(self, r: int, ids: np.ndarray, bearings: np.ndarray,
+                      ranges: np.ndarray) -> None:
+        if len(ids):
+            new = [j for j in ids.tolist() if j not in self.slam.landmarks]
+            self.slam.add_landmarks(r, ids, bearings, ranges)
+            for j in new:  # the initial guess, until a decision-time estimate refines it
+                self.landmark_xy[j] = self.slam.pending_point(j)
+            self.seen[r, ids] = True
+            self.known_lm[r, ids] = True
+            pose_idx, lm_ids = self.lm_obs[r]
+            pose_idx.extend([self.slam.n_poses[r] - 1] * len(ids))
+            lm_ids.extend(ids.tolist())
+
+    def update(self, t: int, positions: np.ndarray) -> None:
+        """Close team step t: solve, exchange this step's messages (`positions`: the true ones,
+        for the range check), fold the new poses into the virtual maps."""
+        self.t = t
+        prev_trace = None if self.slam.version == 0 else np.einsum("kii->k", self.slam.current_cov)
+        self.slam.update()
+        self._broadcast(positions)
+        t0 = time.perf_counter()
+        self._update_maps(prev_trace)
+        if self.map_seconds is not None:
+            self.map_seconds.append(time.perf_counter() - t0)
+
+    def _broadcast(self, positions: np.ndarray) -> None:
+        payloads = [Broadcast(self.slam.n_poses[r], self.known_lm[r].copy(), self.goals[r].copy())
+                    for r in range(self.n)]
+        self.comms.step(self.t, positions, payloads)
+        for r in range(self.n):
+            for msg in self.comms.known(r).values():
+                self.known_lm[r] |= msg.payload.landmarks
+
+    # -- virtual maps ----------------------------------------------------------------------------
+    def _update_maps(self, prev_trace) -> None:
+        """Fold this step's poses into the virtual maps (occupancy: every pose; covariance:
+        keyframes), and note whether this update shrank some pose's covariance materially."""
+        slam, k = self.slam, self.keyframe_every
+        trace = np.einsum("kii->k", slam.current_cov)
+        if prev_trace is not None and np.any(trace < (1 - self.vm_params.refresh_rtol) * prev_trace):
+            self.material_step = self.t
+        lm_all = self.landmark_xy[np.isfinite(self.landmark_xy[:, 0])]
+        for r in range(self.n):
+            i = slam.n_poses[r] - 1
+            self.own_seen[r, self.team_map.observe_occupancy(slam.current[r], lm_all)] = True
+            if i % k == 0:
+                self.team_map.observe_covariance(pose_key(r, i), slam.current[r],
+                                                 slam.current_cov[r])
+        if self.comm_params.perfect:
+            self.ingested[:] = np.array(slam.n_poses)[None, :]
+            return
+        for r in range(self.n):
+            known = self.local_map(r)
+            lm_r = self.landmark_xy[known.landmarks & np.isfinite(self.landmark_xy[:, 0])]
+            for s in range(self.n):
+                lo, hi = self.ingested[r, s], known.n_poses[s]
+                for i in range(lo, hi):
+                    key = pose_key(s, i)
+                    if s == r and i == hi - 1:
+                        pose, cov = slam.current[s], slam.current_cov[s]
+                    else:
+                        p = slam.isam.calculateEstimatePose2(key)
+                        pose = np.array([p.x(), p.y(), p.theta()])
+                        cov = slam.covariance(key) if i % k == 0 else None
+                    self.maps[r].observe_occupancy(pose, lm_r)
+                    if i % k == 0:
+                        self.maps[r].observe_covariance(key, pose, cov)
+                self.ingested[r, s] = max(lo, hi)
+
+    def covariances(self, keys: list[int]) -> np.ndarray:
+        """Marginal covariances (k, d, d) of `keys` (all poses or all landmarks), cached between
+        material updates: odometry steps and new landmarks leave the marginals of existing
+        variables unchanged, and smaller information gains are below the refresh threshold
+        (with refresh_rtol = 0 nothing is cached)."""
+        if self.material_step > self._cov_cache_step or self.vm_params.refresh_rtol == 0:
+            self._cov_cache = {}  # refresh_rtol = 0: every change is material, nothing cached
+        self._cov_cache_step = self.t
+        cache, slam = self._cov_cache, self.slam
+        out = []
+        for key in keys:
+            c = cache.get(key)
+            if c is None:
+                c = cache[key] = slam.covariance(key)
+            out.append(c)
+        return np.array(out)
+
+    def forget_covariances(self) -> None:
+        """Drop the cached covariances (the next decision recomputes them: for benchmarks)."""
+        self._cov_cache = {}
+
+    # -- what one robot knows --------------------------------------------------------------------
+    def local_map(self, r: int) -> LocalMap:
+        n_poses = np.zeros(self.n, int)
+        n_poses[r] = self.slam.n_poses[r]
+        goals = {}
+        for s, msg in self.comms.known(r).items():
+            n_poses[s] = msg.payload.n_poses
+            goals[s] = msg.payload.goal
+        return LocalMap(n_poses=n_poses, landmarks=self.known_lm[r].copy(), goals=goals)
+
+    def exploration_ratio(self) -> float:
+        """The team's exploration ratio (all robots' poses on one map)."""
+        return self.team_map.exploration_ratio()
+
+    def explored_area(self, r: int) -> float:
+        """Area robot r has sensed itself, m^2 (the paper's s_t)."""
+        return float(self.own_seen[r].sum()) * self.vm_params.cell ** 2
+
+    def observe(self, r: int) -> Observation:
+        """Robot r's observation at a decision, from what robot r knows."""
+        slam, k = self.slam, self.keyframe_every
+        poses, lms = slam.estimate()
+        for j, xy in lms.items():
+            self.landmark_xy[j] = xy
+        local = self.local_map(r)
+        # historical poses: keyframes of every robot r knows; a teammate's newest known pose too;
+        # r's own newest pose is the current-pose vertex
+        rows_of = []
+        for s in range(self.n):
+            n_known = int(local.n_poses[s])
+            rows = np.arange(0, n_known, k)
+            if s == r:
+                rows = rows[rows != n_known - 1]
+            elif n_known and rows[-1] != n_known - 1:
+                rows = np.r_[rows, n_known - 1]
+            rows_of.append(rows)
+        traj_idx = [s for s in range(self.n) if len(rows_of[s])]
+        lm_ids = np.flatnonzero(local.landmarks & np.isfinite(self.landmark_xy[:, 0]))
+        lm_xy = self.landmark_xy[lm_ids]
+
+        # covariances: the virtual map's observers, the graph's poses, the landmarks
+        vm = self.maps[r]
+        flat = np.concatenate(poses)
+        start = np.cumsum([0] + [len(p) for p in poses])
+        obs_robot, obs_index = decode_pose_keys(vm.observers)
+        obs_cov = self.covariances(vm.observers)
+        vm.refresh(flat[start[obs_robot] + obs_index], obs_cov)
+        graph_keys = [pose_keys(s, rows_of[s]) for s in traj_idx]
+        traces = [np.einsum("kii->k", self.covariances(ks)) if ks else np.empty(0)
+                  for ks in graph_keys]
+        lm_cov = self.covariances([landmark_key(j) for j in lm_ids.tolist()])
+        fr = find_frontiers(vm, slam.current[r], lm_ids, lm_xy, local.goals,
+                            self.frontier_params)
+        gi = GraphInput(
+            current=slam.current[r], current_trace=float(np.trace(slam.current_cov[r])),
+            trajectories=[poses[s][rows_of[s], :2] for s in traj_idx], traces=traces,
+            own=traj_idx.index(r) if r in traj_idx else -1,
+            landmark_ids=lm_ids, landmark_xy=lm_xy,
+            landmark_trace=np.einsum("kii->k", lm_cov) if len(lm_ids) else np.empty(0),
+            pose_landmark=self._pose_landmark_edges(local, traj_idx, rows_of, lm_ids),
+            frontiers=fr)
+        return Observation(
+            robot=r, graph=build_graph(gi), frontiers=fr, pose=slam.current[r].copy(),
+            pose_cov=slam.current_cov[r].copy(), eta=vm.exploration_ratio(),
+            landmark_ids=lm_ids, landmark_xy=lm_xy.copy(),
+            landmark_cov=lm_cov.reshape(-1, 2, 2), teammate_goals=finite_goals(local.goals),
+            virtual_map=VirtualMapView(vm), noise=self.noise, sensor_range=self.sensor_range,
+            step_length=self.step_length)
+
+    def _pose_landmark_edges(self, local: LocalMap, traj_idx: list[int], rows_of: list,
+                             lm_ids: np.ndarray) -> np.ndarray:
+        """(e, 3) pose-landmark edges (trajectory index, keyframe row, landmark row): each
+        observation r knows of, linked to the nearest keyframe row kept in the graph."""
+        pl = []
+        row_lm = np.full(len(local.landmarks), -1)
+        row_lm[lm_ids] = np.arange(len(lm_ids))
+        for t_i, s in enumerate(traj_idx):
+            pidx, lid = (np.asarray(a, int) for a in self.lm_obs[s])
+            ok = (pidx < local.n_poses[s]) & (row_lm[lid] >= 0) if len(pidx) else pidx > 0
+            if not ok.any():
+                continue
+            rows = rows_of[s]
+            near = np.clip(np.searchsorted(rows, pidx[ok]), 1, len(rows) - 1) if len(rows) > 1 \
+                else np.zeros(ok.sum(), int)
+            if len(rows) > 1:
+                near = np.where(np.abs(rows[near - 1] - pidx[ok]) <= np.abs(rows[near] - pidx[ok]),
+                                near - 1, near)
+            pairs = np.unique(np.column_stack([near, row_lm[lid[ok]]]), axis=0)
+            pl.append(np.column_stack([np.full(len(pairs), t_i), pairs]))
+        return np.concatenate(pl) if pl else np.empty((0, 3), int)
