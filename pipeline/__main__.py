@@ -90,12 +90,20 @@ def _main(argv: list[str] | None = None) -> int:
         return 1
 
 
+PER_SEED = ("train", "select")
+
+
 def _run(args, cfg, pipe) -> int:
+    from pipeline.config import with_seed
     from pipeline.stages import STAGES
 
     if args.command == "status":
         print(f"config {cfg.name}")
+        seen = set()
         for name, key, cached, folder in pipe.status(cfg):
+            if name in PER_SEED or (name.split(":")[0], key) in seen:
+                continue   # listed per training seed, as <stage>:<seed>
+            seen.add((name.split(":")[0], key))
             where = folder.relative_to(pipe.root)
             print(f"  {name:<12} {key}  {'cached' if cached else 'to run'}  {where}")
         return 0
@@ -110,7 +118,11 @@ def _run(args, cfg, pipe) -> int:
     else:
         targets = [args.command]
     for t in targets:
-        pipe.ensure(t, cfg)
+        if t in PER_SEED:   # one run per training seed
+            for s in cfg.train.seeds:
+                pipe.ensure(t, with_seed(cfg, s))
+        else:
+            pipe.ensure(t, cfg)
     if cfg.figures.docs and "figures" in {n for t in targets for n in pipe.upstream(t, cfg)}:
         docs = pipe.root / "docs" / "figures"
         docs.mkdir(parents=True, exist_ok=True)

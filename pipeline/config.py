@@ -302,9 +302,19 @@ class DQNConfig:
 
 @dataclass
 class TrainConfig:
-    seed: int = spec(0, ge=0)
-    # Decisions to train for (all robots); the run stops at the end of the episode reaching it.
+    # Training seeds: one cached training (and selection) per seed; the evaluation runs each.
+    seeds: list[int] = spec([0], ge=0)
+    # Decisions to train for (all robots); the run stops at the end of the round reaching it.
     decisions: int = spec(40_000, ge=1)
+    # Episodes collected per round with one published set of weights (docs/training.md).
+    episodes_per_round: int = spec(8, ge=1, le=10_000)
+    # Ours: collect the next round while the learner updates (one round of policy lag).
+    overlap: bool = True
+    # Collection processes ("local"; 0 = one per core) or a Dask cluster ("dask" at
+    # `scheduler`); the weights never depend on either.
+    executor: str = spec("local", choices=("local", "dask"))
+    workers: int = spec(0, ge=0, le=256)
+    scheduler: str = ""
     # Training map k: SeedSequence([map_base_seed, k]), disjoint from the evaluation maps.
     map_base_seed: int = spec(777_000, ge=0)
     # Held-out maps x episodes for the learning evidence; 5 seeds narrow the interval ~sqrt(5).
@@ -609,6 +619,9 @@ def _check_consistency(cfg: Config) -> None:
         raise ConfigError(f"sim.mapping.cell = {cfg.sim.mapping.cell}: must divide maps.size "
                           f"= {m.size}")
     ev = cfg.evaluate
+    if not t.seeds or len(set(t.seeds)) != len(t.seeds):
+        raise ConfigError(f"train.seeds = {t.seeds}: allowed values are a non-empty list of "
+                          "distinct seeds >= 0")
     if not ev.methods:
         raise ConfigError("evaluate.methods = []: name at least one method of "
                           "pipeline/methods.py (the base cell of the grid)")
@@ -735,3 +748,8 @@ def params_from(cls, source, **given):
     if missing:
         raise TypeError(f"{cls.__name__}: no config value for {', '.join(missing)}")
     return cls(**{n: getattr(source, n) for n in names if hasattr(source, n)}, **given)
+
+
+def with_seed(cfg: Config, seed: int) -> Config:
+    """`cfg` as the config of its one training run with `seed` (train.seeds = [seed])."""
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seeds=[seed]))

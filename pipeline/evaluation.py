@@ -12,7 +12,6 @@ comparisons are paired. `run_task` never raises: an episode that fails is return
 
 import copy
 import dataclasses
-import io
 import traceback
 from dataclasses import dataclass
 
@@ -20,7 +19,8 @@ import numpy as np
 import torch
 
 from pipeline import methods
-from pipeline.agents.gcn_dqn import NetParams, QNetwork
+from pipeline.agents.gcn_dqn import NetParams
+from pipeline.agents.training import load_q
 from pipeline.config import CommSetting, Config, NoiseSetting, SimConfig
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
@@ -48,6 +48,7 @@ class EvalTask:
     net: NetParams
     weights: bytes | None          # the learned policy's state_dict, serialised
     params: tuple = ()             # the planner's constants, (name, value) pairs
+    train_seed: int | None = None  # the learned policy's training seed
 
     @property
     def noise_name(self) -> str:
@@ -56,8 +57,9 @@ class EvalTask:
     @property
     def episode_id(self) -> str:
         """The episode's id in episodes.csv and decisions.csv."""
-        return (f"{self.method}|{self.map_set}|{self.map_index}|{self.seed_index}|"
-                f"{self.team_size}|{self.comm.name}|{self.noise_name}")
+        eid = (f"{self.method}|{self.map_set}|{self.map_index}|{self.seed_index}|"
+               f"{self.team_size}|{self.comm.name}|{self.noise_name}")
+        return eid if self.train_seed is None else f"{eid}|t{self.train_seed}"
 
 
 def episode_seed(base_seed: int, map_set: str, map_index: int, seed_index: int) -> int:
@@ -86,30 +88,29 @@ def cells(cfg: Config) -> list[tuple[str, int, str, str, str]]:
     return unique
 
 
-def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: bytes | None,
+def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: dict[int, bytes] | None,
          rp: RewardParams, net: NetParams) -> list[EvalTask]:
+    """The grid's episodes; a learned method runs once per training seed in `weights`
+    ({seed: state_dict bytes}), on the same episodes."""
     comms = {"perfect": PERFECT, **{c.name: c for c in cfg.evaluate.comm_settings}}
     noises = {PAPER_NOISE: None, **{nz.name: nz for nz in cfg.evaluate.noise_settings}}
     tasks = []
     for method, n, comm, ms, nz in cells(cfg):
+        policies = sorted((weights or {}).items()) if methods.is_learned(method) else \
+            [(None, None)]
         for world in map_sets[ms]:
             for s in range(cfg.evaluate.seeds):
-                tasks.append(EvalTask(
-                    method=method, map_set=ms, map_index=world.index, seed_index=s,
-                    episode_seed=episode_seed(cfg.evaluate.base_seed, ms, world.index, s),
-                    team_size=n,
-                    comm=NO_COMM if method in methods.NO_COMMUNICATION else comms[comm],
-                    noise=noises[nz], world=world, sim=cfg.sim, reward=rp, net=net,
-                    weights=weights if methods.is_learned(method) else None,
-                    params=tuple(sorted(methods.planner_params(method, cfg.planners).items()))))
+                for train_seed, w in policies:
+                    tasks.append(EvalTask(
+                        method=method, map_set=ms, map_index=world.index, seed_index=s,
+                        episode_seed=episode_seed(cfg.evaluate.base_seed, ms, world.index, s),
+                        team_size=n,
+                        comm=NO_COMM if method in methods.NO_COMMUNICATION else comms[comm],
+                        noise=noises[nz], world=world, sim=cfg.sim, reward=rp, net=net,
+                        weights=w, train_seed=train_seed,
+                        params=tuple(sorted(methods.planner_params(method,
+                                                                   cfg.planners).items()))))
     return tasks
-
-
-def load_q(net: NetParams, weights: bytes) -> QNetwork:
-    q = QNetwork(net)
-    q.load_state_dict(torch.load(io.BytesIO(weights), weights_only=True))
-    q.eval()
-    return q
 
 
 def make_policy(task: EvalTask):
@@ -134,7 +135,8 @@ def run_task(task: EvalTask, policy_factory=make_policy) -> tuple[dict, list[dic
     """One evaluation episode: (its row for episodes.csv, its rows for decisions.csv)."""
     row = {"method": task.method, "map_set": task.map_set, "map": task.map_index,
            "seed": task.seed_index, "episode_seed": task.episode_seed,
-           "team_size": task.team_size, "comm": task.comm.name, "noise": task.noise_name}
+           "team_size": task.team_size, "comm": task.comm.name, "noise": task.noise_name,
+           "train_seed": task.train_seed}
     eid = row["episode_id"] = task.episode_id
     try:
         torch.set_num_threads(1)

@@ -196,3 +196,20 @@ def test_each_stage_key_hashes_only_what_it_reads(tmp_path, override):
     base, changed = load_config("smoke"), load_config("smoke", [override])
     moved = {n for n in STAGES if p.key(n, base) != p.key(n, changed)}
     assert moved == READS[override]
+
+
+def test_each_training_seed_is_its_own_cached_artifact(tmp_path):
+    """With train.seeds = [0, 1] the evaluation reads select:0 and select:1; seed 0's training
+    and selection keys are those of the one-seed config, so adding seeds retrains nothing."""
+    from pipeline.config import with_seed
+    p = Pipeline(STAGES, tmp_path)
+    one, two = load_config("smoke"), load_config("smoke", ["train.seeds=[0,1]"])
+    keys = p.input_keys("evaluate", two)
+    assert {"select:0", "select:1"} <= set(keys)
+    assert keys["select:0"] == p.key("select", with_seed(one, 0)) == p.key("select", one)
+    assert keys["select:1"] != keys["select:0"]
+    assert p.key("train", with_seed(two, 1)) != p.key("train", one)
+    assert set(p.input_keys("figures", two)) >= {"train:0", "train:1", "select:0", "select:1"}
+    # baselines alone read no policy
+    base = load_config("smoke", ["evaluate.methods=[nearest]", "evaluate.sweeps=[]"])
+    assert not any(k.startswith(("select", "train")) for k in p.input_keys("evaluate", base))

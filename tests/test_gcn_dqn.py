@@ -260,24 +260,91 @@ def _weights(trainer):
 
 def test_smoke_training_is_deterministic_and_resumes_exactly(tmp_path):
     from pipeline.stages.train import train
-    cfg = load_config("smoke", ["train.decisions=160", "train.checkpoint_every=1"])
+    cfg = load_config("smoke", ["train.decisions=160", "train.checkpoint_every=1",
+                                "train.workers=1"])
     a = train(cfg, tmp_path / "a", progress=False)
     b = train(cfg, tmp_path / "b", progress=False)
     for x, y in zip(_weights(a), _weights(b)):
         assert torch.equal(x, y)
-    # "kill" after a few episodes, then resume from the checkpoint in the same work folder
-    half = max(1, a.episode // 2)
-    first = train(cfg, tmp_path / "c", stop_after_episodes=half, progress=False)
-    assert first.episode == half and not first.done
+    # "kill" after a few rounds, then resume from the checkpoint in the same work folder
+    rounds = a.episode // cfg.train.episodes_per_round
+    half = max(1, rounds // 2)
+    first = train(cfg, tmp_path / "c", stop_after_rounds=half, progress=False)
+    assert first.episode == half * cfg.train.episodes_per_round and not first.done
     resumed = train(cfg, tmp_path / "c", progress=False)
     assert resumed.episode == a.episode and resumed.dqn.updates == a.dqn.updates
     for x, y in zip(_weights(a), _weights(resumed)):
         assert torch.equal(x, y)
     assert [r["return_mean"] for r in resumed.log] == [r["return_mean"] for r in a.log]
     # and a different seed gives different weights
-    c = train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=1)),
+    c = train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seeds=[1])),
               tmp_path / "d", progress=False)
     assert not all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(c)))
+
+
+@pytest.mark.parametrize("overlap", [True, False])
+def test_weights_do_not_depend_on_workers_or_executor(tmp_path, overlap):
+    """One worker (inline), two local processes and a Dask LocalCluster collect the same rounds:
+    byte-identical weights; overlapping collection with learning is a different (lagged)
+    schedule."""
+    from pipeline.parallel import DaskExecutor, LocalExecutor
+    from pipeline.stages.train import train
+    cfg = load_config("smoke", ["train.decisions=120", f"train.overlap={str(overlap).lower()}"])
+    runs = {w: train(cfg, tmp_path / f"w{w}", progress=False, executor=LocalExecutor(w))
+            for w in (1, 2)}
+    for x, y in zip(_weights(runs[1]), _weights(runs[2])):
+        assert torch.equal(x, y)
+    import pandas as pd
+    pd.testing.assert_frame_equal(pd.DataFrame(runs[1].log), pd.DataFrame(runs[2].log))
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        dask = train(cfg, tmp_path / "dask", progress=False, executor=DaskExecutor(client))
+    for x, y in zip(_weights(runs[1]), _weights(dask)):
+        assert torch.equal(x, y)
+    if overlap:
+        other = train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
+                                                                          overlap=False)),
+                      tmp_path / "seq", progress=False, executor=LocalExecutor(1))
+        assert not all(torch.equal(x, y) for x, y in zip(_weights(runs[1]), _weights(other)))
+
+
+def test_batched_graphs_equal_pyg_batching_and_the_symmetric_layer_its_gradients():
+    """`batch_graphs` builds what PyG's Batch.from_data_list builds (features, block-diagonal
+    adjacency, batch vector, pointers, masks), and SymmetricGCNConv gives GCNConv's outputs and
+    gradients on a prepared (symmetric) adjacency."""
+    import warnings
+
+    from torch_geometric.data import Batch as PygBatch
+    from torch_geometric.nn import GCNConv
+
+    from pipeline.agents.gcn_dqn import SymmetricGCNConv, batch_graphs
+    rng = np.random.default_rng(11)
+    graphs = [_graph(int(rng.integers(1, 6)), int(rng.integers(1, 5)), rng) for _ in range(5)]
+    ours = batch_graphs(graphs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        ref = PygBatch.from_data_list(graphs)
+    for key in ("x", "frontier_mask", "action_mask", "batch", "ptr"):
+        assert torch.equal(getattr(ours, key), getattr(ref, key)), key
+    A = ours.adj_t.to_dense()
+    assert torch.equal(A, ref.adj_t.to_dense())
+    torch.testing.assert_close(A, A.T)
+    torch.manual_seed(0)
+    plain = GCNConv(8, 4, normalize=False)
+    sym = SymmetricGCNConv(8, 4, normalize=False)
+    sym.load_state_dict(plain.state_dict())
+    x = torch.randn(ours.num_nodes, 8)
+    grads = []
+    for layer in (plain, sym):
+        layer.zero_grad()
+        xi = x.clone().requires_grad_(True)
+        out = layer(xi, ours.adj_t)
+        (out ** 2).sum().backward()
+        grads.append((out.detach(), xi.grad, layer.lin.weight.grad.clone()))
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b)
 
 
 def test_training_killed_mid_run_resumes_to_the_same_weights(tmp_path):

@@ -201,11 +201,14 @@ def test_planner_constants_come_from_the_config():
 def test_noise_settings_enter_the_grid_paired():
     cfg = load_config("paper")
     sets = {"main": [generate_map(cfg.maps, 0)], "small": [], "large": []}
-    tasks = grid(cfg, sets, b"", reward_params(cfg), net_params(cfg))
-    harsh = [t for t in tasks if t.noise_name == "harsh"]
+    tasks = grid(cfg, sets, {0: b"", 1: b""}, reward_params(cfg), net_params(cfg))
+    harsh = sorted((t for t in tasks if t.noise_name == "harsh"),
+                   key=lambda t: t.method != "nearest")
     paper = [t for t in tasks if t.noise_name == "paper" and t.method == "nearest"
              and t.team_size == 3 and t.comm.name == "perfect"]
     assert {t.method for t in harsh} == {"learned", "nearest", "em"}
+    # the learned method once per training seed, on the same episode
+    assert sorted(t.train_seed for t in harsh if t.method == "learned") == [0, 1]
     assert harsh[0].episode_seed == paper[0].episode_seed
     assert harsh[0].episode_id.endswith("|harsh") and len({t.episode_id for t in tasks}) == \
         len(tasks)
@@ -220,7 +223,10 @@ def test_baselines_alone_need_no_training(tmp_path):
     pipe = Pipeline(STAGES, root=Path(tmp_path))
     base = load_config("paper", ["evaluate.methods=[nearest,em]", "evaluate.sweeps=[]",
                                  "evaluate.map_sets=[]"])
+    def reads(stage, cfg):
+        return {k.split(":")[0] for k in pipe.input_keys(stage, cfg)} | \
+            set(pipe.upstream(stage, cfg))
     for stage in ("evaluate", "tables", "figures"):
-        assert not {"train", "select"} & set(pipe.upstream(stage, base)), stage
+        assert not {"train", "select"} & reads(stage, base), stage
     full = load_config("paper")
-    assert {"train", "select"} <= set(pipe.upstream("evaluate", full))
+    assert "select" in reads("evaluate", full) and {"train", "select"} <= reads("figures", full)

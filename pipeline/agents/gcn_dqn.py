@@ -76,15 +76,37 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
         warnings.simplefilter("ignore", UserWarning)
         adj_t = torch.sparse_coo_tensor(ei.flip(0), w, (n, n),
                                         check_invariants=False).coalesce().to_sparse_csr()
-    return Data(x=x, adj_t=adj_t, frontier_mask=frontier_mask,
+    # the CSR parts kept beside the matrix: `batch_graphs` concatenates them without accessors
+    return Data(x=x, adj_t=adj_t, crow=adj_t.crow_indices(), col=adj_t.col_indices(),
+                val=adj_t.values(), frontier_mask=frontier_mask,
                 action_mask=torch.as_tensor(graph.action_mask, dtype=torch.bool), num_nodes=n)
 
 
-def batch_graphs(graphs: list[Data]) -> Batch:
-    """PyG's batching of prepared graphs (the adjacencies go block-diagonal)."""
-    with warnings.catch_warnings():  # torch's once-per-process note on unchecked sparse input
+def batch_graphs(graphs: list[Data]) -> Data:
+    """Prepared graphs as one disjoint graph: features stacked, adjacencies block-diagonal in
+    CSR, `batch` (graph id per vertex) and `ptr` (first vertex per graph): what PyG's
+    `Batch.from_data_list` builds (a test compares them), written for CSR, where PyG's generic
+    collation costs several times more."""
+    sizes = torch.tensor([g.num_nodes for g in graphs])
+    nnz = torch.tensor([len(g.val) for g in graphs])
+    ptr = torch.zeros(len(graphs) + 1, dtype=torch.long)
+    ptr[1:] = torch.cumsum(sizes, 0)
+    nnz_ptr = torch.zeros(len(graphs) + 1, dtype=torch.long)
+    nnz_ptr[1:] = torch.cumsum(nnz, 0)
+    # row pointers: each graph's, without its last entry, shifted by the edges before it
+    crow = torch.cat([g.crow[:-1] for g in graphs] + [nnz_ptr[-1:]])
+    crow[:-1] += torch.repeat_interleave(nnz_ptr[:-1], sizes)
+    col = torch.cat([g.col for g in graphs]) + torch.repeat_interleave(ptr[:-1], nnz)
+    n = int(ptr[-1])
+    with warnings.catch_warnings():  # torch flags its CSR layout as beta, once per process
         warnings.simplefilter("ignore", UserWarning)
-        return Batch.from_data_list(graphs)
+        adj = torch.sparse_csr_tensor(crow, col, torch.cat([g.val for g in graphs]), (n, n),
+                                      check_invariants=False)
+    return Data(x=torch.cat([g.x for g in graphs]), adj_t=adj,
+                frontier_mask=torch.cat([g.frontier_mask for g in graphs]),
+                action_mask=torch.cat([g.action_mask for g in graphs]),
+                batch=torch.repeat_interleave(torch.arange(len(graphs)), sizes), ptr=ptr,
+                num_nodes=n)
 
 
 def masked_frontier_q(q: torch.Tensor, batch: Batch | Data) -> tuple[torch.Tensor, torch.Tensor]:
@@ -132,9 +154,46 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_online: to
     return reward + gamma * (1.0 - terminated) * value
 
 
+@torch.no_grad()
+def epsilon_greedy(q: nn.Module, state: Data, eps: float, rng: np.random.Generator,
+                   explore_guide: float = 0.0, guide: int | None = None) -> int:
+    """Epsilon-greedy over the allowed frontiers of one prepared graph. An exploratory decision
+    takes `guide` (a heuristic's choice) with probability explore_guide, else a uniform allowed
+    frontier; a greedy one the masked argmax of q."""
+    allowed = np.flatnonzero(state.action_mask.numpy())
+    if rng.uniform() < eps:
+        if guide is not None and explore_guide > 0 and rng.uniform() < explore_guide:
+            return int(guide)
+        return int(allowed[rng.integers(len(allowed))])
+    a, _ = greedy_actions(q(state), state)
+    return int(a[0])
+
+
 # --------------------------------------------------------------------------------------------------
 # the network
 # --------------------------------------------------------------------------------------------------
+class SymmetricSpMM(torch.autograd.Function):
+    """adj @ x for a symmetric sparse adj: the backward pass is adj @ grad, with no transpose of
+    the CSR matrix (torch's generic backward transposes it, which costs more than the product)."""
+
+    @staticmethod
+    def forward(ctx, adj: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        ctx.adj = adj
+        return torch.sparse.mm(adj, x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        return None, torch.sparse.mm(ctx.adj, grad)
+
+
+class SymmetricGCNConv(GCNConv):
+    """PyG's GCNConv on a symmetric normalised adjacency (`prepare` builds one): its sparse
+    product uses `SymmetricSpMM`. Same parameters, outputs and gradients (a test compares)."""
+
+    def message_and_aggregate(self, adj_t, x):
+        return SymmetricSpMM.apply(adj_t, x)
+
+
 class QNetwork(nn.Module):
     """GCNConv layers over the weighted exploration graph, then a linear head: one Q per vertex."""
 
@@ -143,7 +202,7 @@ class QNetwork(nn.Module):
         self.p = p
         dims = [N_INPUT] + [p.hidden] * p.layers
         # the symmetric normalisation is done once per graph by `prepare`, so the layers skip it
-        self.convs = nn.ModuleList(GCNConv(a, b, normalize=False)
+        self.convs = nn.ModuleList(SymmetricGCNConv(a, b, normalize=False)
                                    for a, b in zip(dims[:-1], dims[1:]))
         # every vertex's final embedding is read next to its graph's current-pose embedding, so
         # a frontier's value can depend on the robot's own state however far it hangs
@@ -282,19 +341,10 @@ class DQN:
         frac = min(1.0, decisions / max(1, self.p.lr_decay_decisions))
         return self.p.lr * (1.0 + frac * (self.p.lr_end_fraction - 1.0))
 
-    @torch.no_grad()
     def act(self, state: Data, eps: float, rng: np.random.Generator,
             guide: int | None = None) -> int:
-        """Epsilon-greedy over the allowed frontiers of one prepared graph. An exploratory
-        decision takes `guide` (a heuristic's choice) with probability explore_guide, else a
-        uniform frontier."""
-        allowed = np.flatnonzero(state.action_mask.numpy())
-        if rng.uniform() < eps:
-            if guide is not None and self.p.explore_guide > 0 and \
-                    rng.uniform() < self.p.explore_guide:
-                return int(guide)
-            return int(allowed[rng.integers(len(allowed))])
-        return self.greedy(state)
+        """`epsilon_greedy` with the online network."""
+        return epsilon_greedy(self.q, state, eps, rng, self.p.explore_guide, guide)
 
     @torch.no_grad()
     def greedy(self, state: Data) -> int:

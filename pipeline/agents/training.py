@@ -1,24 +1,34 @@
-"""Centralised training of the shared GCN-DQN policy (library code: no file I/O).
+"""Centralised training of the shared GCN-DQN policy, in rounds (library code: no file I/O).
 
 One network acts for every robot; all robots' transitions go into one replay buffer, and the
 rewards read the team's SLAM solution against ground truth (the global map is available during
-training). Each episode is a fresh training map (seeds disjoint from the evaluation maps) with the
-random team start that map comes with.
+training). Episode e runs on training map e (seeds disjoint from the evaluation maps) with the
+random team start that map comes with, episode seed e.
 
-`Trainer.state_dict()` holds everything needed to resume between episodes (weights, target,
-optimiser, replay buffer, generator states, counters, the log), so a run stopped and resumed at
-an episode boundary ends with the same weights as an uninterrupted run.
+Training runs in rounds (`run_rounds`). The learner publishes its weights; the round's
+`train.episodes_per_round` episodes are collected by epsilon-greedy actors, each a pure function
+of (config, weights, episode index, epsilon) with its own exploration stream
+SeedSequence([seed, 2, e]) (`collect_episode`), in parallel on an executor; their transitions
+enter the replay buffer in episode order; the learner makes the round's updates (one per
+`train_every` decisions, each at its decision count's learning rate). With `train.overlap` the
+next round is collected, with the weights published before these updates, while the learner
+updates. The weights depend on the config alone, never on the number of workers or their timing.
+
+`Trainer.state_dict()` holds everything needed to resume at a round boundary (weights, target,
+optimiser, replay buffer, generator state, counters, the log, the weights the next round uses),
+so a run killed mid-round resumes at the round's start and ends with the same weights.
 """
 
 import dataclasses
+import io
 
 import numpy as np
 import torch
 from scipy.stats import bootstrap
 
 from pipeline.agents.baselines import NearestFrontier, RandomFrontier
-from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, ReplayBuffer, Transition,
-                                     greedy_actions, prepare)
+from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, QNetwork, ReplayBuffer,
+                                     Transition, epsilon_greedy, greedy_actions, prepare)
 from pipeline.config import Config, params_from
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
@@ -67,118 +77,225 @@ class GreedyPolicy:
         return int(a[0])
 
 
-class _EpsilonGreedy:
-    def __init__(self, trainer: "Trainer"):
-        self.t = trainer
+class EpsilonGreedy:
+    """The actor's policy: epsilon-greedy over the allowed frontiers of the Q-network's graph, an
+    exploratory decision following the nearest-frontier guide with probability explore_guide."""
+
+    def __init__(self, q: torch.nn.Module, epsilon: float, explore_guide: float,
+                 rng: np.random.Generator):
+        self.q, self.eps, self.explore_guide, self.rng = q, epsilon, explore_guide, rng
         self.guide = NearestFrontier()
 
+    @torch.no_grad()
     def choose(self, obs) -> int:
-        eps = self.t.dqn.epsilon(self.t.decisions)
-        guide = self.guide.choose(obs) if self.t.p.explore_guide > 0 else None
-        return self.t.dqn.act(self.t.prepared(obs.graph), eps, self.t.rng, guide)
+        guide = self.guide.choose(obs) if self.explore_guide > 0 else None
+        return epsilon_greedy(self.q, prepare(obs.graph, self.q.p), self.eps, self.rng,
+                              self.explore_guide, guide)
+
+
+def weights_bytes(q: torch.nn.Module) -> bytes:
+    buf = io.BytesIO()
+    torch.save(q.state_dict(), buf)
+    return buf.getvalue()
+
+
+def load_q(net: NetParams, weights: bytes) -> QNetwork:
+    q = QNetwork(net)
+    q.load_state_dict(torch.load(io.BytesIO(weights), weights_only=True))
+    q.eval()
+    return q
+
+
+@dataclasses.dataclass(frozen=True)
+class ActorTask:
+    cfg: Config
+    seed: int           # the training seed
+    episode: int        # global episode index: training map, episode seed, exploration stream
+    epsilon: float
+    weights: bytes      # the published Q-network
+
+
+@dataclasses.dataclass
+class EpisodeData:
+    episode: int
+    epsilon: float
+    transitions: list   # RobotTransition, in the order they completed (numpy graphs)
+    summary: dict       # the log row's episode fields
+
+
+def collect_episode(task: ActorTask) -> EpisodeData:
+    """One training episode of an epsilon-greedy actor with the published weights."""
+    torch.set_num_threads(1)
+    cfg, e = task.cfg, task.episode
+    rng = np.random.default_rng([task.seed, 2, e])
+    policy = EpsilonGreedy(load_q(net_params(cfg), task.weights), task.epsilon,
+                           cfg.train.dqn.explore_guide, rng)
+    transitions: list = []
+    s = run_episode(TeamEnv(training_world(cfg, e), cfg.sim), policy, seed=e,
+                    rp=reward_params(cfg), on_transition=transitions.append)
+    summary = {"steps": s.steps, "decisions": s.decisions,
+               "return_mean": float(s.returns.mean()),
+               **{f"return_{r}": float(v) for r, v in enumerate(s.returns)},
+               "eta": s.eta, "sigma": float(s.sigma.max()), "rmse_pose": s.rmse_pose,
+               "distance": float(s.distance.sum()), "why": s.why}
+    return EpisodeData(e, task.epsilon, transitions, summary)
 
 
 class Trainer:
-    def __init__(self, cfg: Config):
-        self.cfg = cfg
-        self.rp = reward_params(cfg)
+    def __init__(self, cfg: Config, seed: int):
+        self.cfg, self.seed = cfg, seed
         self.p = dqn_params(cfg)
         self.reward_scale = cfg.train.dqn.reward_scale
-        self.dqn = DQN(net_params(cfg), self.p, seed=cfg.train.seed)
+        self.dqn = DQN(net_params(cfg), self.p, seed=seed)
         self.buffer = ReplayBuffer(self.p.buffer_size)
-        self.nstep = NStep(self.p.n_step)   # empty between episodes
-        self.rng = np.random.default_rng([cfg.train.seed, 1])  # exploration and minibatches
-        self.episode = 0
-        self.decisions = 0
+        self.rng = np.random.default_rng([seed, 1])  # minibatches
+        self.episode = 0          # episodes absorbed
+        self.decisions = 0        # decisions absorbed
+        self.learned_to = 0       # decisions whose updates are done
         self.log: list[dict] = []
-        self._losses: list[float] = []
-        self._prepared: dict[int, tuple] = {}   # id(graph) -> (graph, prepared), one episode
-
-    def prepared(self, graph):
-        """The network's view of a graph of this episode, computed once: a robot's decision
-        graph is the next state of its previous transition and the state of its next one."""
-        hit = self._prepared.get(id(graph))
-        if hit is None or hit[0] is not graph:
-            hit = self._prepared[id(graph)] = (graph, prepare(graph, self.dqn.q.p))
-        return hit[1]
+        self.published = weights_bytes(self.dqn.q)   # the weights the next round collects with
 
     @property
     def done(self) -> bool:
         return self.decisions >= self.cfg.train.decisions
 
-    def _on_transition(self, tr) -> None:
-        nxt = None if tr.next_state is None else self.prepared(tr.next_state)
-        one = Transition(self.prepared(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
-                         tr.terminated, transition_discount(self.p, tr.steps))
-        for t in self.nstep.push(tr.robot, one):
-            self.buffer.add(t)
-        self.decisions += 1
-        if len(self.buffer) >= max(self.p.learning_starts, self.p.batch_size) and \
-                self.decisions % self.p.train_every == 0:
-            self._losses.append(self.dqn.update(self.buffer.sample(self.p.batch_size, self.rng),
-                                                lr=self.dqn.lr(self.decisions)))
-
-    def run_episode(self) -> dict:
-        """One training episode; returns its log row."""
-        k = self.episode
-        env = TeamEnv(training_world(self.cfg, k), self.cfg.sim)
-        self._losses = []
+    def round_tasks(self) -> list[ActorTask]:
+        """The next round's episodes, collected with the published weights."""
         eps = self.dqn.epsilon(self.decisions)
-        s = run_episode(env, _EpsilonGreedy(self), seed=k, rp=self.rp,
-                        on_transition=self._on_transition)
-        for t in self.nstep.flush():        # truncated episodes leave tails behind
-            self.buffer.add(t)
-        self._prepared.clear()
-        row = {
-            "episode": k, "decisions_total": self.decisions, "updates": self.dqn.updates,
-            "steps": s.steps, "decisions": s.decisions, "epsilon": round(eps, 6),
-            "lr": self.dqn.lr(self.decisions),
-            "loss": float(np.mean(self._losses)) if self._losses else float("nan"),
-            "return_mean": float(s.returns.mean()),
-            **{f"return_{r}": float(v) for r, v in enumerate(s.returns)},
-            "eta": s.eta, "sigma": float(s.sigma.max()), "rmse_pose": s.rmse_pose,
-            "distance": float(s.distance.sum()), "why": s.why,
-        }
-        self.log.append(row)
-        self.episode += 1
-        return row
+        k = self.cfg.train.episodes_per_round
+        return [ActorTask(self.cfg, self.seed, self.episode + i, eps, self.published)
+                for i in range(k)]
+
+    def absorb(self, results: list[EpisodeData]) -> None:
+        """The round's transitions into the replay buffer, in episode order (n-step targets per
+        robot; each graph prepared once: a decision's graph is the next state of the robot's
+        previous transition and the state of its next one)."""
+        for res in results:
+            if res.episode != self.episode:
+                raise RuntimeError(f"episode {res.episode} arrived where {self.episode} was due")
+            nstep, prepared = NStep(self.p.n_step), {}
+
+            def view(graph):
+                hit = prepared.get(id(graph))
+                if hit is None:
+                    hit = prepared[id(graph)] = (graph, prepare(graph, self.dqn.q.p))
+                return hit[1]
+            for tr in res.transitions:
+                nxt = None if tr.next_state is None else view(tr.next_state)
+                one = Transition(view(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
+                                 tr.terminated, transition_discount(self.p, tr.steps))
+                for t in nstep.push(tr.robot, one):
+                    self.buffer.add(t)
+            for t in nstep.flush():        # truncated episodes leave tails behind
+                self.buffer.add(t)
+            self.decisions += len(res.transitions)
+            self.log.append({"episode": res.episode, "decisions_total": self.decisions,
+                             "epsilon": round(res.epsilon, 6), **res.summary})
+            self.episode += 1
+
+    def publish(self) -> None:
+        self.published = weights_bytes(self.dqn.q)
+
+    def learn(self) -> None:
+        """The updates of the decisions absorbed since the last call: one per train_every
+        decisions once learning_starts are in, each at that decision count's learning rate."""
+        p, losses, first_row = self.p, [], len(self.log)
+        while first_row > 0 and self.log[first_row - 1]["decisions_total"] > self.learned_to:
+            first_row -= 1
+        for d in range(self.learned_to + 1, self.decisions + 1):
+            if d % p.train_every == 0 and d >= max(p.learning_starts, p.batch_size) and \
+                    len(self.buffer) >= p.batch_size:
+                losses.append(self.dqn.update(self.buffer.sample(p.batch_size, self.rng),
+                                              lr=self.dqn.lr(d)))
+        self.learned_to = self.decisions
+        for row in self.log[first_row:]:
+            row.update(updates=self.dqn.updates, lr=self.dqn.lr(self.decisions),
+                       loss=float(np.mean(losses)) if losses else float("nan"))
 
     def state_dict(self) -> dict:
         return {"dqn": self.dqn.state_dict(), "buffer": self.buffer.state_dict(),
                 "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                "episode": self.episode, "decisions": self.decisions, "log": list(self.log)}
+                "episode": self.episode, "decisions": self.decisions,
+                "learned_to": self.learned_to, "log": [dict(r) for r in self.log],
+                "published": self.published}
 
     def load_state_dict(self, d: dict) -> None:
         self.dqn.load_state_dict(d["dqn"])
         self.buffer.load_state_dict(d["buffer"])
         self.rng.bit_generator.state = d["rng"]
         torch.set_rng_state(d["torch_rng"])
-        self.episode, self.decisions, self.log = d["episode"], d["decisions"], list(d["log"])
+        self.episode, self.decisions, self.learned_to = d["episode"], d["decisions"], \
+            d["learned_to"]
+        self.log, self.published = [dict(r) for r in d["log"]], d["published"]
 
 
-def heldout_returns(cfg: Config, policy, n_maps: int, n_seeds: int = 1,
-                    base_seed: int | None = None, seed_offset: int = 10_000) -> np.ndarray:
-    """Mean return per episode of `policy` on training-distribution maps drawn from `base_seed`
-    (default: the held-out maps): (n_maps, n_seeds), the same episode seeds for every policy
-    (paired)."""
-    rp = reward_params(cfg)
+def run_rounds(trainer: Trainer, executor, overlap: bool, on_round=None,
+               stop_after_rounds: int | None = None) -> Trainer:
+    """Train in rounds on `executor` until the decision budget is spent (module docstring).
+    `on_round(trainer)` runs after each round's updates (checkpoints, snapshots, progress);
+    `stop_after_rounds` ends early (tests simulate a kill)."""
+    rounds = 0
+    pending = None if trainer.done else executor.submit(collect_episode, trainer.round_tasks())
+    while pending is not None:
+        trainer.absorb(pending.result())
+        pending = None
+        if overlap:
+            trainer.publish()          # before the updates: the next round lags one round
+            if not trainer.done:
+                pending = executor.submit(collect_episode, trainer.round_tasks())
+        trainer.learn()
+        if not overlap:
+            trainer.publish()
+            if not trainer.done:
+                pending = executor.submit(collect_episode, trainer.round_tasks())
+        rounds += 1
+        if on_round is not None:
+            on_round(trainer)
+        if stop_after_rounds is not None and rounds >= stop_after_rounds:
+            break
+    return trainer
+
+
+@dataclasses.dataclass(frozen=True)
+class HeldoutTask:
+    cfg: Config
+    weights: bytes | None    # the greedy policy's weights; None: random frontier
+    random_seed: int
+    base_seed: int           # of the training-distribution maps
+    map_index: int
+    episode_seed: int
+
+
+def heldout_episode(task: HeldoutTask) -> float:
+    """Mean return over the robots of one episode (an executor task)."""
+    torch.set_num_threads(1)
+    cfg = task.cfg
+    policy = RandomFrontier(seed=task.random_seed) if task.weights is None else \
+        GreedyPolicy(load_q(net_params(cfg), task.weights))
+    env = TeamEnv(training_world(cfg, task.map_index, task.base_seed), cfg.sim)
+    return float(run_episode(env, policy, seed=task.episode_seed,
+                             rp=reward_params(cfg)).returns.mean())
+
+
+def heldout_returns(cfg: Config, weights: bytes | None, n_maps: int, n_seeds: int = 1,
+                    base_seed: int | None = None, seed_offset: int = 10_000,
+                    random_seed: int = 0, executor=None) -> np.ndarray:
+    """Mean return per episode of the greedy policy of `weights` (None: random frontier seeded
+    with `random_seed`) on training-distribution maps drawn from `base_seed` (default: the
+    held-out maps): (n_maps, n_seeds), the same episode seeds for every policy (paired)."""
     base = cfg.train.heldout_base_seed if base_seed is None else base_seed
-    out = np.zeros((n_maps, n_seeds))
-    for k in range(n_maps):
-        world = training_world(cfg, k, base)
-        for s in range(n_seeds):
-            env = TeamEnv(world, cfg.sim)
-            out[k, s] = run_episode(env, policy, seed=seed_offset + 100 * k + s,
-                                    rp=rp).returns.mean()
-    return out
+    tasks = [HeldoutTask(cfg, weights, random_seed, base, k, seed_offset + 100 * k + s)
+             for k in range(n_maps) for s in range(n_seeds)]
+    run = executor.map if executor is not None else (lambda f, xs: [f(x) for x in xs])
+    return np.array(run(heldout_episode, tasks)).reshape(n_maps, n_seeds)
 
 
-def learning_evidence(cfg: Config, q: torch.nn.Module) -> dict:
-    """The greedy policy of `q` against random frontier on the held-out maps, paired by
+def learning_evidence(cfg: Config, weights: bytes, seed: int, executor=None) -> dict:
+    """The greedy policy of `weights` against random frontier on the held-out maps, paired by
     (map, seed), with a bootstrap 95 % interval of the mean difference that resamples maps."""
     n, seeds = cfg.train.heldout_maps, cfg.train.heldout_seeds
-    greedy = heldout_returns(cfg, GreedyPolicy(q), n, seeds)
-    rand = heldout_returns(cfg, RandomFrontier(seed=cfg.train.seed), n, seeds)
+    greedy = heldout_returns(cfg, weights, n, seeds, executor=executor)
+    rand = heldout_returns(cfg, None, n, seeds, random_seed=seed, executor=executor)
     diff = (greedy - rand).mean(axis=1)
     lo = hi = float(diff.mean())
     if n >= 2 and np.ptp(diff) > 0:

@@ -126,12 +126,15 @@ def paired_differences(episodes: pd.DataFrame, seed: int = 0, n_resamples: int =
                        metrics=PAIRED_METRICS) -> pd.DataFrame:
     """For every ordered pair of methods (a, b) of each cell (team size x comm x map set x
     noise), the mean over the episodes both ran (same map and seed) of metric(a) - metric(b),
-    its stratified bootstrap 95 % interval, and the probability of improvement of a over b."""
+    its stratified bootstrap 95 % interval, and the probability of improvement of a over b. A
+    method run by several training seeds enters each episode with its mean over the seeds."""
     rng = np.random.default_rng(seed)
     rows = []
     keys = ["team_size", "comm", "map_set", "noise"]
     data = episodes.assign(success_rate=episodes["success"].astype(float))
     for key, g in data.groupby(keys, sort=True):
+        cols = [m for m in metrics if m in g]
+        g = g.groupby(["method", "map", "seed"], as_index=False)[cols].mean()
         names = sorted(g["method"].unique())
         wide = {m: g[g["method"] == m].set_index(["map", "seed"]) for m in names}
         for a in names:

@@ -77,13 +77,16 @@ def _colour(method: str, i: int) -> str:
 
 def learning_curve(log, smooth: int, gain: dict | None = None):
     """Fig. 4: mean accumulated reward per episode against training decisions; the raw returns
-    faint, their moving average bold, a band of +- one rolling standard deviation (a band across
-    training seeds when the log holds several, column `seed`). With `gain` (`window_gain` of a
-    single run), the first and last windows are shaded and their difference is in the title."""
+    faint, their moving average bold with a band of +- one rolling standard deviation; with
+    several training seeds (column `seed`) each seed's moving average and their mean. With
+    `gain` (`window_gain` of a single run), the first and last windows are shaded and their
+    difference is in the title."""
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(figsize=(3.4, 2.4))
-        groups = log.groupby("seed") if "seed" in log else [(0, log)]
-        for i, (_, g) in enumerate(groups):
+        groups = list(log.groupby("seed")) if "seed" in log else [(0, log)]
+        several = len(groups) > 1
+        curves = []
+        for i, (seed, g) in enumerate(groups):
             x = g["decisions_total"].to_numpy()
             y = g["return_mean"].to_numpy()
             ax.plot(x, y, color="0.75", lw=0.5)
@@ -91,8 +94,18 @@ def learning_curve(log, smooth: int, gain: dict | None = None):
             m = np.convolve(y, np.ones(w) / w, mode="valid")
             sd = np.array([y[k:k + w].std() for k in range(len(m))])
             xm = x[w - 1:]
-            ax.plot(xm, m, color="tab:blue", lw=1.2, label="moving average" if i == 0 else None)
-            ax.fill_between(xm, m - sd, m + sd, color="tab:blue", alpha=0.2, lw=0)
+            colour = f"C{i}" if several else "tab:blue"
+            ax.plot(xm, m, color=colour, lw=0.9 if several else 1.2,
+                    label=f"seed {seed}" if several else "moving average")
+            if not several:
+                ax.fill_between(xm, m - sd, m + sd, color="tab:blue", alpha=0.2, lw=0)
+            curves.append((xm, m))
+        if several:   # the seeds' mean on a common grid of decisions
+            grid_x = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 200)
+            mean = np.mean([np.interp(grid_x, cx, cy) for cx, cy in curves], axis=0)
+            ax.plot(grid_x, mean, color="k", lw=1.5, label="mean of seeds")
+        for i, (seed, g) in enumerate(groups):
+            x = g["decisions_total"].to_numpy()
             if gain is not None and i == 0:
                 n = gain["n"]
                 ax.axvspan(0, x[n - 1], color="tab:orange", alpha=0.15, lw=0)

@@ -9,9 +9,10 @@ maps:
   # five starts per map so the team-size sweep (2-5 robots) uses a prefix of the same starts
   robots: 5
 train:
-  # 40 000 decisions (~1 100 episodes, 41 minutes with a second run sharing the 2-core
-  # machine): the learning curve of a 20 000-decision run levels off after ~8 000 (docs/training.md,
-  # "Training budget"); 40 000 is five times that and keeps `make all` under an hour.
+  # three training seeds, each its own cached policy; the evaluation runs all three
+  seeds: [0, 1, 2]
+  # 40 000 decisions (~1 000 episodes) per seed: the learning curve of a 20 000-decision run
+  # levels off after ~8 000 (docs/training.md, "Training budget"); 40 000 is five times that.
   decisions: 40000
   heldout_maps: 20
   threads: 1

@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from pipeline.agents.baselines import nearest_exploration
-from pipeline.config import Config
+from pipeline.config import Config, with_seed
 from pipeline.mapping.slam import landmark_key, pose_key, replay
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.world import generate_map
@@ -193,7 +193,7 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
     from pipeline.agents.baselines import CostUtility, NearestFrontier, RandomFrontier
     from pipeline.agents.em import EMPlanner
     from pipeline.agents.gcn_dqn import DQN
-    from pipeline.agents.training import GreedyPolicy, Trainer, dqn_params, net_params
+    from pipeline.agents.training import GreedyPolicy, dqn_params, net_params
     from pipeline.methods import planner_params
 
     env = _bench_env(cfg, record=False)
@@ -233,27 +233,61 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
     out.append(("rebuild iSAM2 + Marginals per candidate", 1e3 * t_rebuild, "ms", "", ""))
     out.append(("rebuild / EM time", t_rebuild / t_em, "x", ">= 10", ""))
 
-    # learner: data collection, then updates on the transitions it collected (whole training
-    # episodes, so the graphs have the sizes training meets)
-    tr = Trainer(dataclasses.replace(cfg, train=dataclasses.replace(
-        cfg.train, dqn=dataclasses.replace(cfg.train.dqn, learning_starts=10 ** 9))))
-    t0 = time.perf_counter()
-    for _ in range(3):
-        tr.run_episode()
-    t_dec = (time.perf_counter() - t0) / tr.decisions
-    out.append(("data collection (3 training episodes)", 1.0 / t_dec, "decisions/s", "",
-                "epsilon-greedy, no updates"))
+    out += training_rows(cfg, repeats)
+    torch.set_num_threads(1)
+    return out
+
+
+BENCH_EPISODES = 8        # collected per measurement (two rounds of the default 4)
+BENCH_DECISIONS = 800     # end-to-end training runs
+
+
+def training_rows(cfg: Config, repeats: int) -> list[tuple]:
+    """Training throughput: collection with 1 and 2 workers, learner updates, end to end."""
+    import tempfile
+    from pathlib import Path
+
+    from pipeline.agents.training import ActorTask, Trainer, collect_episode
+    from pipeline.parallel import LocalExecutor
+    from pipeline.stages.train import train
+
+    one = with_seed(cfg, cfg.train.seeds[0])
+    tr = Trainer(one, one.train.seeds[0])
+    tasks = [ActorTask(one, tr.seed, e, 0.3, tr.published) for e in range(BENCH_EPISODES)]
+    out, rates = [], {}
+    for workers in (1, 2):
+        with LocalExecutor(workers) as ex:
+            ex.map(collect_episode, tasks[:workers])          # start the pool: not timed
+            t0 = time.perf_counter()
+            res = ex.map(collect_episode, tasks)
+            dt = time.perf_counter() - t0
+        n = sum(len(r.transitions) for r in res)
+        rates[workers] = n / dt
+        out.append((f"collection, {workers} worker(s)", n / dt, "decisions/s", "",
+                    f"{len(tasks)} epsilon-greedy episodes, {n} decisions"))
+    out.append(("collection 2 / 1 workers", rates[2] / rates[1], "x", ">= 1.8", ""))
+    tr.absorb(res)
     rng = np.random.default_rng(0)
-    batch = dqn_params(cfg).batch_size
+    batch = tr.p.batch_size
     t_upd = _median_time(lambda: [tr.dqn.update(tr.buffer.sample(batch, rng))
                                   for _ in range(20)], repeats) / 20
     nodes = np.mean([t.state.num_nodes for t in tr.buffer.items])
-    out.append((f"DQN update (batch {batch})", 1.0 / t_upd, "updates/s", "",
+    out.append((f"DQN update (batch {batch})", 1.0 / t_upd, "updates/s", ">= 125",
                 f"{1e3 * t_upd:.1f} ms; graphs of {nodes:.0f} vertices"))
-    per = cfg.train.dqn.train_every
-    out.append(("update share of a training decision", t_upd / per / (t_upd / per + t_dec), "",
-                "< 0.5", f"one update per {per} decision(s)"))
-    torch.set_num_threads(1)
+    ends = {}
+    for workers in (1, 2):
+        run = dataclasses.replace(one, train=dataclasses.replace(
+            one.train, decisions=BENCH_DECISIONS, workers=workers))
+        with tempfile.TemporaryDirectory() as work:
+            t0 = time.perf_counter()
+            done = train(run, Path(work), progress=False)
+            dt = time.perf_counter() - t0
+        ends[workers] = done.decisions / dt
+        out.append((f"training end to end, {workers} worker(s)", ends[workers], "decisions/s",
+                    ">= 150" if workers == 2 else "",
+                    f"{done.decisions} decisions, {done.dqn.updates} updates, overlap "
+                    f"{run.train.overlap}, pool start included"))
+    out.append(("training end to end 2 / 1 workers", ends[2] / ends[1], "x", ">= 1.8", ""))
     return out
 
 

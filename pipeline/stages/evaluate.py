@@ -13,7 +13,7 @@ import pandas as pd
 
 from pipeline.agents.training import net_params, reward_params
 from pipeline.cache import Stage
-from pipeline.config import Config
+from pipeline.config import Config, with_seed
 from pipeline.evaluation import cells, grid, run_task
 from pipeline.methods import is_learned
 from pipeline.parallel import make_executor
@@ -31,21 +31,35 @@ def map_set_configs(cfg: Config) -> dict:
     return out
 
 
+def policy_configs(cfg: Config, stage: str = "select") -> dict:
+    """`stage` (select or train) of every training seed: {"<stage>:<seed>": (stage, config)};
+    none when no learned method is in the grid."""
+    if not needs_policy(cfg):
+        return {}
+    return {f"{stage}:{s}": (stage, with_seed(cfg, s)) for s in cfg.train.seeds}
+
+
+def evaluate_variants(cfg: Config) -> dict:
+    return {**map_set_configs(cfg), **policy_configs(cfg)}
+
+
+def policies(cfg: Config, inputs: dict) -> dict[int, bytes] | None:
+    """{training seed: the selected policy's weights} from the stage's inputs."""
+    if not needs_policy(cfg):
+        return None
+    return {s: (Path(inputs[f"select:{s}"]) / "policy.pt").read_bytes() for s in cfg.train.seeds}
+
+
 def needs_policy(cfg: Config) -> bool:
     """Whether a learned method is anywhere in the grid (else no training is needed)."""
     return any(is_learned(c[0]) for c in cells(cfg))
-
-
-def evaluate_inputs(cfg: Config) -> tuple[str, ...]:
-    return ("maps", "select") if needs_policy(cfg) else ("maps",)
 
 
 def run(cfg: Config, inputs: dict, out: Path) -> None:
     sets = {"main": maps_stage.load(inputs["maps"])}
     for ms in cfg.evaluate.map_sets:
         sets[ms.name] = maps_stage.load(inputs[f"maps:{ms.name}"])
-    weights = (Path(inputs["select"]) / "policy.pt").read_bytes() if "select" in inputs else None
-    tasks = grid(cfg, sets, weights, reward_params(cfg), net_params(cfg))
+    tasks = grid(cfg, sets, policies(cfg, inputs), reward_params(cfg), net_params(cfg))
     ev = cfg.evaluate
     executor = make_executor(ev.executor, ev.workers, ev.scheduler)
     results = executor.map(run_task, tasks, progress="evaluate")
@@ -65,7 +79,7 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 
 STAGE = Stage(name="evaluate", area="results",
               sections=("evaluate", "planners", "sim", "train.reward", "train.net"),
-              inputs=evaluate_inputs,
+              inputs=("maps",),
               code=("stages/evaluate.py", "evaluation.py", "methods.py", "parallel.py", "agents",
-                    "sim", "mapping", "noise.py"),
-              run=run, variants=map_set_configs, exclude=EXECUTION_KEYS)
+                    "sim", "mapping", "noise.py", "geometry.py"),
+              run=run, variants=evaluate_variants, exclude=EXECUTION_KEYS)

@@ -24,7 +24,7 @@ from pipeline.config import Config
 from pipeline.evaluation import PAPER_NOISE, grid, replay
 from pipeline.mapping.frontiers import TYPE_NAMES
 from pipeline.stages import maps as maps_stage
-from pipeline.stages.evaluate import EXECUTION_KEYS, needs_policy
+from pipeline.stages.evaluate import EXECUTION_KEYS, needs_policy, policies, policy_configs
 
 
 def _save(fig, out: Path, name: str, dpi: int) -> None:
@@ -52,11 +52,11 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     summary = pd.read_csv(tab / "summary.csv")
     decisions = pd.read_csv(tab / "decisions.csv")
     episodes = pd.read_csv(tab / "episodes.csv")
-    trained = "train" in inputs
-    weights = (Path(inputs["select"]) / "policy.pt").read_bytes() if trained else None
+    trained = needs_policy(cfg)
     sets = {"main": maps_stage.load(inputs["maps"])}
     tasks = {t.episode_id: t for t in grid(cfg, sets | {k: [] for k in _extra_sets(cfg)},
-                                           weights, reward_params(cfg), net_params(cfg))}
+                                           policies(cfg, inputs), reward_params(cfg),
+                                           net_params(cfg))}
     # the noise sweep has its own figure; every other figure shows the sim section's noise
     noise_sweep, summary = summary, summary[summary["noise"] == PAPER_NOISE]
     episodes = episodes[episodes["noise"] == PAPER_NOISE]
@@ -68,6 +68,8 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
         in_base = (episodes["map_set"] == "main") & (episodes["comm"] == "perfect") & \
             (episodes["team_size"] == cfg.sim.team_size)
         learned = episodes[in_base & (episodes["method"] == "learned")]
+        if len(learned):   # the first training seed's episodes
+            learned = learned[learned["train_seed"] == cfg.train.seeds[0]]
         # Fig. 3: the map of robot 0 half-way through the learned episode on main map 0 (the
         # first method's, when no policy was trained)
         shown = learned if len(learned) else episodes[in_base & (episodes["method"] ==
@@ -79,9 +81,13 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
                                        snap.goal, title=f"virtual map, step {snap.step}"),
               out, "fig3_virtual_map", dpi)
         if trained:
-            # the curve's first/last windows as the train stage's evidence states them
-            log = pd.read_csv(Path(inputs["train"]) / "train_log.csv")
-            gain = json.loads((Path(inputs["train"]) / "heldout.json").read_text())["curve"]
+            # every seed's curve and their mean; with one seed, the curve's first/last windows
+            # as the train stage's evidence states them
+            runs = [Path(inputs[f"train:{s}"]) for s in cfg.train.seeds]
+            log = pd.concat([pd.read_csv(r / "train_log.csv").assign(seed=s)
+                             for s, r in zip(cfg.train.seeds, runs)], ignore_index=True)
+            gain = json.loads((runs[0] / "heldout.json").read_text())["curve"] \
+                if len(runs) == 1 else None
             _save(plots.learning_curve(log, cfg.figures.smooth, gain), out,
                   "fig4_learning_curve", dpi)
         base_ids = episodes[(episodes["team_size"] == cfg.sim.team_size) &
@@ -121,9 +127,10 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 
 
 
-def figures_inputs(cfg: Config) -> tuple[str, ...]:
-    """Fig. 4 and the learned episodes need the trained policy; baselines alone do not."""
-    return ("maps", "train", "select", "tables") if needs_policy(cfg) else ("maps", "tables")
+def figures_variants(cfg: Config) -> dict:
+    """Fig. 4 and the learned episodes need every seed's training and selected policy;
+    baselines alone need none."""
+    return {**policy_configs(cfg, "train"), **policy_configs(cfg, "select")}
 
 
 def _extra_sets(cfg: Config) -> list[str]:
@@ -133,8 +140,8 @@ def _extra_sets(cfg: Config) -> list[str]:
 STAGE = Stage(name="figures", area="results", sections=("figures", "sim", "evaluate",
                                                         "planners",
                                                         "train.reward", "train.net"),
-              inputs=figures_inputs,
+              inputs=("maps", "tables"), variants=figures_variants,
               code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py",
-                    "methods.py", "agents", "sim", "mapping", "noise.py"),
+                    "methods.py", "agents", "sim", "mapping", "noise.py", "geometry.py"),
               run=run, exclude=EXECUTION_KEYS,
               publish="paper_figs")

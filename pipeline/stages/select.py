@@ -21,13 +21,11 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
-from pipeline.agents.gcn_dqn import QNetwork
-from pipeline.agents.training import (GreedyPolicy, heldout_returns, learning_evidence,
-                                      net_params)
+from pipeline.agents.training import heldout_returns, learning_evidence
 from pipeline.analysis.learning import curve_evidence
 from pipeline.cache import Stage
 from pipeline.config import Config
-from pipeline.stages.train import LEARNER_CODE, NOT_READ
+from pipeline.stages.train import EXECUTION, LEARNER_CODE, NOT_READ, executor_of, one_seed
 
 
 def candidates(train_dir: Path) -> list[tuple[str, Path]]:
@@ -35,29 +33,29 @@ def candidates(train_dir: Path) -> list[tuple[str, Path]]:
     return [(p.stem, p) for p in snaps] + [("final", train_dir / "policy.pt")]
 
 
-def _q(cfg: Config, path: Path) -> QNetwork:
-    q = QNetwork(net_params(cfg))
-    q.load_state_dict(torch.load(path, weights_only=True))
-    q.eval()
-    return q
-
-
 def run(cfg: Config, inputs: dict, out: Path) -> None:
     torch.set_num_threads(1)
     train_dir = Path(inputs["train"])
+    seed = one_seed(cfg)
     rows = []
-    for name, path in tqdm(candidates(train_dir), desc="select", unit="policy"):
-        r = heldout_returns(cfg, GreedyPolicy(_q(cfg, path)), cfg.select.validation_maps,
-                            cfg.select.validation_seeds, base_seed=cfg.select.validation_base_seed,
-                            seed_offset=20_000)
-        rows.append({"candidate": name, "validation_return": float(r.mean())})
-    table = pd.DataFrame(rows)
-    table.to_csv(out / "selection.csv", index=False)
-    best = table.iloc[int(np.argmax(table["validation_return"].to_numpy()))]
-    chosen = dict(candidates(train_dir))[best["candidate"]]
-    shutil.copyfile(chosen, out / "policy.pt")
-    log = pd.read_csv(train_dir / "train_log.csv").to_dict("records")
-    evidence = {**curve_evidence(log), **learning_evidence(cfg, _q(cfg, chosen))}
+    executor = executor_of(cfg)
+    with executor:
+        for name, path in tqdm(candidates(train_dir), desc=f"select seed {seed}",
+                               unit="policy"):
+            r = heldout_returns(cfg, path.read_bytes(), cfg.select.validation_maps,
+                                cfg.select.validation_seeds,
+                                base_seed=cfg.select.validation_base_seed, seed_offset=20_000,
+                                executor=executor)
+            rows.append({"candidate": name, "validation_return": float(r.mean())})
+        table = pd.DataFrame(rows)
+        table.to_csv(out / "selection.csv", index=False)
+        best = table.iloc[int(np.argmax(table["validation_return"].to_numpy()))]
+        chosen = dict(candidates(train_dir))[best["candidate"]]
+        shutil.copyfile(chosen, out / "policy.pt")
+        log = pd.read_csv(train_dir / "train_log.csv").to_dict("records")
+        evidence = {**curve_evidence(log),
+                    **learning_evidence(cfg, chosen.read_bytes(), seed, executor)}
+    evidence["seed"] = seed
     evidence["selected"] = str(best["candidate"])
     evidence["selected_validation_return"] = float(best["validation_return"])
     (out / "heldout.json").write_text(json.dumps(evidence, indent=2) + "\n")
@@ -65,4 +63,4 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 
 STAGE = Stage(name="select", area="results", sections=("maps", "sim", "train", "select"),
               inputs=("train",), code=("stages/select.py", *LEARNER_CODE), run=run,
-              exclude=NOT_READ)
+              exclude=NOT_READ + EXECUTION)
