@@ -44,15 +44,18 @@ class LocalExecutor:
     def __init__(self, workers: int = 0):
         self.workers = workers or os.cpu_count() or 1
         self._pool: ProcessPoolExecutor | None = None
-        self._kept = False
+        self._depth = 0          # nested `with` blocks: the pool lives until the outermost ends
 
     def __enter__(self):
-        self._kept = True
+        self._depth += 1
         return self
 
-    def __exit__(self, *exc) -> None:
-        self._kept = False
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self._depth -= 1
+        if exc_type is not None:
+            self._abort()        # an interrupt or error: end the workers, do not wait for them
+        elif self._depth == 0:
+            self.close()
 
     def close(self) -> None:
         if self._pool is not None:
@@ -98,7 +101,7 @@ class LocalExecutor:
 
     def map(self, fn, items, progress: str | None = None) -> list:
         out = self.submit(fn, items, progress).result()
-        if not self._kept:
+        if self._depth == 0:
             self.close()
         return out
 

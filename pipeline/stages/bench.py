@@ -12,10 +12,13 @@ Rows (name, value, unit, target, note):
     between steps 100 and 200 (the mid-episode state).
   - decision cost of every method (graph + choice, covariances recomputed each time) on a
     mid-episode state; the EM planner's closed-form prediction against rebuilding iSAM2 and
-    Marginals per candidate; DQN updates per second; data-collection decisions per second;
-    episodes per second of a small evaluation grid and each method's decision time in it.
+    Marginals per candidate;
+  - training: epsilon-greedy collection with 1 and 2 workers (warm pools), DQN updates per
+    second, end-to-end training decisions per second with 1 and 2 workers (pool start included);
+  - episodes per second of a small evaluation grid and each method's decision time in it.
 
-Everything runs on one thread: torch is set to one thread and the gtsam wheel has no TBB.
+Everything runs on one thread per process: torch is set to one thread and the gtsam wheel has no
+TBB.
 """
 
 import dataclasses
@@ -239,7 +242,7 @@ def policy_rows(cfg: Config, repeats: int) -> list[tuple]:
 
 
 BENCH_EPISODES = 8        # collected per measurement (two rounds of the default 4)
-BENCH_DECISIONS = 800     # end-to-end training runs
+BENCH_DECISIONS = 2000    # end-to-end training runs (the first learning_starts have no updates)
 
 
 def training_rows(cfg: Config, repeats: int) -> list[tuple]:
