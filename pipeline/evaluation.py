@@ -98,18 +98,16 @@ def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: dict[int, byt
     for method, n, comm, ms, nz in cells(cfg):
         policies = sorted((weights or {}).items()) if methods.is_learned(method) else \
             [(None, None)]
+        setting = NO_COMM if method in methods.NO_COMMUNICATION else comms[comm]
+        params = tuple(sorted(methods.planner_params(method, cfg.planners).items()))
         for world in map_sets[ms]:
             for s in range(cfg.evaluate.seeds):
                 for train_seed, w in policies:
                     tasks.append(EvalTask(
                         method=method, map_set=ms, map_index=world.index, seed_index=s,
                         episode_seed=episode_seed(cfg.evaluate.base_seed, ms, world.index, s),
-                        team_size=n,
-                        comm=NO_COMM if method in methods.NO_COMMUNICATION else comms[comm],
-                        noise=noises[nz], world=world, sim=cfg.sim, reward=rp, net=net,
-                        weights=w, train_seed=train_seed,
-                        params=tuple(sorted(methods.planner_params(method,
-                                                                   cfg.planners).items()))))
+                        team_size=n, comm=setting, noise=noises[nz], world=world, sim=cfg.sim,
+                        reward=rp, net=net, weights=w, train_seed=train_seed, params=params))
     return tasks
 
 

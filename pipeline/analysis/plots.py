@@ -104,16 +104,14 @@ def learning_curve(log, smooth: int, gain: dict | None = None):
             grid_x = np.linspace(max(c[0][0] for c in curves), min(c[0][-1] for c in curves), 200)
             mean = np.mean([np.interp(grid_x, cx, cy) for cx, cy in curves], axis=0)
             ax.plot(grid_x, mean, color="k", lw=1.5, label="mean of seeds")
-        for i, (seed, g) in enumerate(groups):
-            x = g["decisions_total"].to_numpy()
-            if gain is not None and i == 0:
-                n = gain["n"]
-                ax.axvspan(0, x[n - 1], color="tab:orange", alpha=0.15, lw=0)
-                ax.axvspan(x[-n - 1] if len(x) > n else 0, x[-1], color="tab:green",
-                           alpha=0.15, lw=0)
-                lo, hi = gain["ci95"]
-                ax.set_title(f"first 10 % {gain['first']:.1f}, last 10 % {gain['last']:.1f}: "
-                             f"{gain['diff']:+.1f} [{lo:+.1f}, {hi:+.1f}]", fontsize=7)
+        if gain is not None:   # the windows of the (single) run
+            x, n = groups[0][1]["decisions_total"].to_numpy(), gain["n"]
+            ax.axvspan(0, x[n - 1], color="tab:orange", alpha=0.15, lw=0)
+            ax.axvspan(x[-n - 1] if len(x) > n else 0, x[-1], color="tab:green", alpha=0.15,
+                       lw=0)
+            lo, hi = gain["ci95"]
+            ax.set_title(f"first 10 % {gain['first']:.1f}, last 10 % {gain['last']:.1f}: "
+                         f"{gain['diff']:+.1f} [{lo:+.1f}, {hi:+.1f}]", fontsize=7)
         ax.set_xlabel("training decisions")
         ax.set_ylabel("mean return per episode")
         ax.legend(loc="lower right")
