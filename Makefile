@@ -11,7 +11,7 @@ CONFIG  ?= paper
 ARGS    ?=
 BASE    ?= HEAD
 
-.PHONY: setup all smoke maps train select evaluate tables figures status test diff bench clean
+.PHONY: setup all smoke shipped ship maps train select evaluate tables figures status test diff bench clean
 
 setup: $(STAMP)
 
@@ -25,6 +25,14 @@ all: setup
 
 smoke: setup
 	$(PY) -m pipeline all --config smoke $(ARGS)
+
+# the tables and figures from the policies committed in results/reference/policies/, no training
+shipped: setup
+	$(PY) -m pipeline all --config $(CONFIG) evaluate.policies=shipped $(ARGS)
+
+# commit a config's selected policies (training them first where not cached) as shipped ones
+ship: setup
+	$(PY) -m pipeline ship --config $(CONFIG) $(ARGS)
 
 maps train select evaluate tables figures status bench: setup
 	$(PY) -m pipeline $@ --config $(CONFIG) $(ARGS)

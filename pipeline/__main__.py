@@ -15,7 +15,8 @@ from pathlib import Path
 
 from pipeline.config import ConfigError, available_configs, load_config
 
-COMMANDS = ("maps", "train", "select", "evaluate", "tables", "figures", "all", "status", "diff", "bench")
+COMMANDS = ("maps", "train", "select", "evaluate", "tables", "figures", "all", "status", "diff",
+            "bench", "ship")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -79,6 +80,9 @@ def _main(argv: list[str] | None = None) -> int:
     except CacheError as err:
         print(f"cache error: {err}", file=sys.stderr)
         return 2
+    except ConfigError as err:   # a config that the artifacts it reads do not fit
+        print(f"config error: {err}", file=sys.stderr)
+        return 2
     except (MapGenerationError, MapsFileError) as err:
         print(f"maps error: {err}", file=sys.stderr)
         return 2
@@ -90,7 +94,7 @@ def _main(argv: list[str] | None = None) -> int:
         return 1
 
 
-PER_SEED = ("train", "select")
+PER_SEED = ("train", "select", "shipped")
 
 
 def _run(args, cfg, pipe) -> int:
@@ -100,9 +104,9 @@ def _run(args, cfg, pipe) -> int:
     if args.command == "status":
         print(f"config {cfg.name}")
         seen = set()
-        for name, key, cached, folder in pipe.status(cfg):
-            if name in PER_SEED or (name.split(":")[0], key) in seen:
-                continue   # listed per training seed, as <stage>:<seed>
+        for name, key, cached, folder in pipe.status(cfg, only_as_variants=PER_SEED):
+            if (name.split(":")[0], key) in seen:
+                continue   # read by several stages
             seen.add((name.split(":")[0], key))
             where = folder.relative_to(pipe.root)
             print(f"  {name:<12} {key}  {'cached' if cached else 'to run'}  {where}")
@@ -113,6 +117,10 @@ def _run(args, cfg, pipe) -> int:
     if args.command == "bench":
         from pipeline.stages import bench
         return bench.main(cfg)
+    if args.command == "ship":
+        from pipeline.stages import shipped
+        shipped.ship(cfg, pipe)
+        return 0
     if args.command == "all":
         targets = [list(STAGES)[-1]]  # the last stage needs every other one
     else:

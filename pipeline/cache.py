@@ -69,6 +69,23 @@ class Stage:
     exclude: tuple[str, ...] = ()
     # Where the human-facing copy of the artifacts goes: "<publish>/<config name>/" (or None).
     publish: str | None = None
+    # Files outside the cache that it reads (committed inputs, e.g. shipped policies), as a
+    # function of the config and the pipeline root giving {label: path}: their bytes enter the key.
+    reads: Callable[[Config, Path], dict[str, Path]] | None = None
+
+
+def stage_config(st: Stage, cfg: Config) -> dict:
+    """The config sections the stage reads, less its `exclude` keys."""
+    out = {s: section(cfg, s) for s in st.sections}
+    for dotted in st.exclude:
+        head, _, rest = dotted.partition(".")
+        node = out.get(head)
+        parts = rest.split(".")
+        for p in parts[:-1]:
+            node = node.get(p) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(parts[-1], None)
+    return out
 
 
 def _hash(obj) -> str:
@@ -109,26 +126,28 @@ class Pipeline:
     # -- keys ------------------------------------------------------------------------------------
     def key_material(self, name: str, cfg: Config) -> dict:
         st = self.stages[name]
-        return {
+        material = {
             "stage": name,
             "config": self.config_of(name, cfg),
             "inputs": self.input_keys(name, cfg),
             "code": code_fingerprint(st.code, self.code_root),
         }
+        if st.reads is not None:
+            material["reads"] = self.read_hashes(name, cfg)
+        return material
+
+    def read_hashes(self, name: str, cfg: Config) -> dict[str, str]:
+        """SHA-256 of each file the stage reads from outside the cache; a missing one is a
+        CacheError naming it."""
+        out = {}
+        for label, path in sorted(self.stages[name].reads(cfg, self.root).items()):
+            if not Path(path).is_file():
+                raise CacheError(f"{self._shown(Path(path))}: missing ({name} reads it)")
+            out[label] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return out
 
     def config_of(self, name: str, cfg: Config) -> dict:
-        """The config sections the stage reads, less its `exclude` keys."""
-        st = self.stages[name]
-        out = {s: section(cfg, s) for s in st.sections}
-        for dotted in st.exclude:
-            head, _, rest = dotted.partition(".")
-            node = out.get(head)
-            parts = rest.split(".")
-            for p in parts[:-1]:
-                node = node.get(p) if isinstance(node, dict) else None
-            if isinstance(node, dict):
-                node.pop(parts[-1], None)
-        return out
+        return stage_config(self.stages[name], cfg)
 
     def _variants(self, name: str, cfg: Config) -> dict:
         st = self.stages[name]
@@ -150,6 +169,8 @@ class Pipeline:
             folders[label] = self.folder(stage, vcfg)
         for folder in folders.values():
             self.verify(folder)
+        if self.stages[name].reads is not None:   # the files it reads, by label, beside them
+            folders.update(self.stages[name].reads(cfg, self.root))
         return folders
 
     def verify(self, folder: Path) -> None:
@@ -261,6 +282,8 @@ class Pipeline:
                 "seconds": round(time.time() - started, 3),
                 "files": file_hashes(tmp),
             }
+            if st.reads is not None:
+                manifest["reads"] = self.read_hashes(name, cfg)
             (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
             try:
                 os.rename(tmp, final)
@@ -282,14 +305,17 @@ class Pipeline:
         except ValueError:
             return str(p)
 
-    def status(self, cfg: Config) -> list[tuple[str, str, bool, Path]]:
-        """(label, key, cached, folder) of every stage, and of the variants stages read."""
+    def status(self, cfg: Config, only_as_variants: tuple[str, ...] = ()
+               ) -> list[tuple[str, str, bool, Path]]:
+        """(label, key, cached, folder) of every stage, and of the variants stages read; the
+        stages in `only_as_variants` (run per training seed) are listed only as variants."""
         out = []
         for n in self.stages:
             for label, (stage, vcfg) in self._variants(n, cfg).items():
                 out.append((label, self.key(stage, vcfg), self.is_cached(stage, vcfg),
                             self.folder(stage, vcfg)))
-            out.append((n, self.key(n, cfg), self.is_cached(n, cfg), self.folder(n, cfg)))
+            if n not in only_as_variants:
+                out.append((n, self.key(n, cfg), self.is_cached(n, cfg), self.folder(n, cfg)))
         return out
 
 

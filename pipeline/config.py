@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 CONF_DIR = Path(__file__).resolve().parent / "conf"
@@ -442,6 +442,11 @@ class EvaluateConfig:
     scheduler: str = ""
     # Exit non-zero when any episode failed (the failures are recorded either way).
     strict: bool = False
+    # Where the learned methods' weights come from: "trained" (the select stage of each training
+    # seed, training first if needed) or "shipped" (the committed policies in `shipped_dir`,
+    # <config name>/seed_<s>/, written by `python -m pipeline ship`; no training).
+    policies: str = spec("trained", choices=("trained", "shipped"))
+    shipped_dir: str = "results/reference/policies"
 
 
 # --------------------------------------------------------------------------------------------------
@@ -705,7 +710,7 @@ def load_config(name: str, overrides: list[str] | tuple[str, ...] = ()) -> Confi
     plain = [o for o in overrides if "[" not in o.split("=", 1)[0]]
     indexed = [o for o in overrides if "[" in o.split("=", 1)[0]]
     try:
-        merged = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(path),
+        merged = OmegaConf.merge(OmegaConf.structured(Config), *_config_files(name),
                                  OmegaConf.from_dotlist(plain))
         for item in indexed:      # an element of a list of sections: evaluate.sweeps[0].methods
             _apply_indexed(merged, *item.split("=", 1))
@@ -721,6 +726,19 @@ def load_config(name: str, overrides: list[str] | tuple[str, ...] = ()) -> Confi
     _check_ranges(cfg)
     _check_consistency(cfg)
     return cfg
+
+
+def _config_files(name: str, seen: tuple[str, ...] = ()) -> list:
+    """The YAML of config `name`, preceded by that of its `base:` (a config that differs from
+    another in a few keys names it as its base and lists only those keys)."""
+    if name in seen:
+        raise ConfigError(f"{name}.yaml: base configs form a cycle ({' -> '.join(seen + (name,))})")
+    if name not in available_configs():
+        raise ConfigError(f"{seen[-1]}.yaml: base: {name}: no such config; available: "
+                          f"{', '.join(available_configs())}")
+    node = OmegaConf.load(CONF_DIR / f"{name}.yaml")
+    base = node.pop("base", None) if isinstance(node, DictConfig) else None
+    return (_config_files(str(base), seen + (name,)) if base else []) + [node]
 
 
 def section(cfg: Config, dotted: str) -> dict:

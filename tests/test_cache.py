@@ -185,6 +185,7 @@ READS = {
     "select.validation_maps=3": {"select", "evaluate", "tables", "figures"},
     "evaluate.seeds=3": {"evaluate", "tables", "figures"},
     "evaluate.workers=2": set(),
+    "evaluate.shipped_dir=elsewhere": set(),
     "tables.bootstrap=999": {"tables", "figures"},
     "figures.dpi=90": {"figures"},
 }
@@ -194,8 +195,28 @@ READS = {
 def test_each_stage_key_hashes_only_what_it_reads(tmp_path, override):
     p = Pipeline(STAGES, tmp_path)
     base, changed = load_config("smoke"), load_config("smoke", [override])
-    moved = {n for n in STAGES if p.key(n, base) != p.key(n, changed)}
+    # (the shipped stage, read only with evaluate.policies=shipped: the next test)
+    moved = {n for n in STAGES if n != "shipped" and p.key(n, base) != p.key(n, changed)}
     assert moved == READS[override]
+
+
+def test_a_stage_key_covers_the_bytes_of_the_files_it_reads(tmp_path):
+    """The shipped stage's key follows its bundle's bytes and the config, not the folder."""
+    from pipeline.stages.shipped import BUNDLE, FILES, bundle_dir
+    cfg = load_config("smoke", ["evaluate.policies=shipped"])
+    for root in (tmp_path / "a", tmp_path / "b"):
+        d = bundle_dir(cfg, 0, root)
+        d.mkdir(parents=True)
+        for f in (BUNDLE, *FILES):
+            (d / f).write_text(f)
+    a, b = Pipeline(STAGES, tmp_path / "a"), Pipeline(STAGES, tmp_path / "b")
+    assert a.key("shipped", cfg) == b.key("shipped", cfg)
+    assert a.key("evaluate", cfg) == b.key("evaluate", cfg)
+    (bundle_dir(cfg, 0, tmp_path / "b") / "policy.pt").write_text("other weights")
+    assert a.key("shipped", cfg) != b.key("shipped", cfg)
+    assert a.key("evaluate", cfg) != b.key("evaluate", cfg)
+    other = load_config("smoke", ["evaluate.policies=shipped", "train.decisions=123"])
+    assert a.key("shipped", cfg) != a.key("shipped", other)
 
 
 def test_each_training_seed_is_its_own_cached_artifact(tmp_path):

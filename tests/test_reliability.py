@@ -90,7 +90,7 @@ def test_manifest_records_the_hash_of_every_file(smoke_outputs):
     pipe = Pipeline(STAGES, root=root)
     folder = pipe.folder("evaluate", cfg)
     files = json.loads((folder / "manifest.json").read_text())["files"]
-    assert set(files) == {"episodes.csv", "decisions.csv"}
+    assert set(files) == {"episodes.csv", "decisions.csv", "policies.json"}
     pipe.verify(folder)
 
 

@@ -11,12 +11,16 @@ maps:
 train:
   # three training seeds, each its own cached policy; the evaluation runs all three
   seeds: [0, 1, 2]
-  # 40 000 decisions (~1 000 episodes) per seed: the learning curve of a 20 000-decision run
-  # levels off after ~8 000 (docs/training.md, "Training budget"); 40 000 is five times that.
-  decisions: 40000
+  # 20 000 decisions (~500 episodes) per seed: the guided learner's held-out return is measured
+  # there (docs/training.md); the plain variant (paper_plain.yaml) keeps 40 000.
+  decisions: 20000
   heldout_maps: 20
   threads: 1
   checkpoint_every: 100
+  dqn:
+    # every exploratory decision takes the nearest exploration frontier (docs/training.md,
+    # "Guided exploration"); paper_plain.yaml is the paper's uniform exploration
+    explore_guide: 1.0
 evaluate:
   seeds: 1
   map_sets:

@@ -6,6 +6,8 @@ Episodes run through one executor interface (evaluate.executor: a local process 
 """
 
 import dataclasses
+import hashlib
+import json
 import sys
 from pathlib import Path
 
@@ -20,6 +22,8 @@ from pipeline.parallel import make_executor
 from pipeline.stages import maps as maps_stage
 
 EXECUTION_KEYS = ("evaluate.executor", "evaluate.workers", "evaluate.scheduler")
+# Where shipped policies lie: their bytes enter the shipped stage's key, the folder's name not.
+NOT_READ = ("evaluate.shipped_dir",)
 
 
 def map_set_configs(cfg: Config) -> dict:
@@ -33,10 +37,18 @@ def map_set_configs(cfg: Config) -> dict:
 
 def policy_configs(cfg: Config, stage: str = "select") -> dict:
     """`stage` (select or train) of every training seed: {"<stage>:<seed>": (stage, config)};
-    none when no learned method is in the grid."""
+    with evaluate.policies=shipped the shipped stage stands for both; none when no learned method
+    is in the grid."""
     if not needs_policy(cfg):
         return {}
+    stage = policy_stage(cfg, stage)
     return {f"{stage}:{s}": (stage, with_seed(cfg, s)) for s in cfg.train.seeds}
+
+
+def policy_stage(cfg: Config, stage: str = "select") -> str:
+    """The stage that holds a seed's policy (select) or training log (train): the shipped
+    bundle when evaluate.policies=shipped."""
+    return "shipped" if cfg.evaluate.policies == "shipped" else stage
 
 
 def evaluate_variants(cfg: Config) -> dict:
@@ -47,7 +59,21 @@ def policies(cfg: Config, inputs: dict) -> dict[int, bytes] | None:
     """{training seed: the selected policy's weights} from the stage's inputs."""
     if not needs_policy(cfg):
         return None
-    return {s: (Path(inputs[f"select:{s}"]) / "policy.pt").read_bytes() for s in cfg.train.seeds}
+    src = policy_stage(cfg)
+    return {s: (Path(inputs[f"{src}:{s}"]) / "policy.pt").read_bytes() for s in cfg.train.seeds}
+
+
+def provenance(cfg: Config, inputs: dict) -> list[dict]:
+    """Which weights each training seed's learned rows used: the artifact and the SHA-256."""
+    if not needs_policy(cfg):
+        return []
+    src = policy_stage(cfg)
+    out = []
+    for s in cfg.train.seeds:
+        folder = Path(inputs[f"{src}:{s}"])
+        out.append({"train_seed": s, "source": src, "artifact": f"{src}/{folder.name}",
+                    "sha256": hashlib.sha256((folder / "policy.pt").read_bytes()).hexdigest()})
+    return out
 
 
 def needs_policy(cfg: Config) -> bool:
@@ -67,6 +93,7 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     decisions = pd.DataFrame([r for _, recs in results for r in recs])
     episodes.to_csv(out / "episodes.csv", index=False)
     decisions.to_csv(out / "decisions.csv", index=False)
+    (out / "policies.json").write_text(json.dumps(provenance(cfg, inputs), indent=1) + "\n")
     failed = int(episodes["failed"].sum())
     print(f"evaluate: {len(episodes)} episodes, {len(decisions)} decisions, {failed} failed",
           file=sys.stderr)
@@ -82,4 +109,4 @@ STAGE = Stage(name="evaluate", area="results",
               inputs=("maps",),
               code=("stages/evaluate.py", "evaluation.py", "methods.py", "parallel.py", "agents",
                     "sim", "mapping", "noise.py", "geometry.py"),
-              run=run, variants=evaluate_variants, exclude=EXECUTION_KEYS)
+              run=run, variants=evaluate_variants, exclude=EXECUTION_KEYS + NOT_READ)

@@ -24,7 +24,8 @@ from pipeline.config import Config
 from pipeline.evaluation import PAPER_NOISE, grid, replay
 from pipeline.mapping.frontiers import TYPE_NAMES
 from pipeline.stages import maps as maps_stage
-from pipeline.stages.evaluate import EXECUTION_KEYS, needs_policy, policies, policy_configs
+from pipeline.stages.evaluate import (EXECUTION_KEYS, NOT_READ, needs_policy, policies,
+                                      policy_configs, policy_stage)
 
 
 def _save(fig, out: Path, name: str, dpi: int) -> None:
@@ -83,7 +84,7 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
         if trained:
             # every seed's curve and their mean; with one seed, the curve's first/last windows
             # as the train stage's evidence states them
-            runs = [Path(inputs[f"train:{s}"]) for s in cfg.train.seeds]
+            runs = [Path(inputs[f"{policy_stage(cfg, 'train')}:{s}"]) for s in cfg.train.seeds]
             log = pd.concat([pd.read_csv(r / "train_log.csv").assign(seed=s)
                              for s, r in zip(cfg.train.seeds, runs)], ignore_index=True)
             gain = json.loads((runs[0] / "heldout.json").read_text())["curve"] \
@@ -143,5 +144,5 @@ STAGE = Stage(name="figures", area="results", sections=("figures", "sim", "evalu
               inputs=("maps", "tables"), variants=figures_variants,
               code=("stages/figures.py", "analysis/plots.py", "analysis/style.py", "evaluation.py",
                     "methods.py", "agents", "sim", "mapping", "noise.py", "geometry.py"),
-              run=run, exclude=EXECUTION_KEYS,
+              run=run, exclude=EXECUTION_KEYS + NOT_READ,
               publish="paper_figs")

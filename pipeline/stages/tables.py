@@ -5,7 +5,8 @@ summary.md and summary.tex (the headline view), improvement.csv (probability tha
 policy improves on each baseline), paired.csv (every pair of methods of a cell: the paired mean
 difference of each metric over the episodes both ran, its interval and the probability of
 improvement), metrics.json (the contract's flat metrics of the base cell),
-and copies of episodes.csv and decisions.csv. Published to results/<config>/.
+and copies of episodes.csv, decisions.csv and policies.json (which weights the learned rows
+used: the select or shipped artifact of each training seed and the SHA-256 of its policy). Published to results/<config>/.
 """
 
 import json
@@ -38,14 +39,17 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     summary = summarise(episodes, seed=cfg.tables.seed, n_resamples=cfg.tables.bootstrap)
     summary.to_csv(out / "summary.csv", index=False)
     head = headline(summary)
-    (out / "summary.md").write_text(markdown(head))
+    used = json.loads((ev / "policies.json").read_text())
+    (out / "summary.md").write_text(markdown(head) + "".join(
+        f"\nlearned, training seed {p['train_seed']}: {p['artifact']} (policy.pt sha256 "
+        f"{p['sha256'][:16]})\n" for p in used))
     (out / "summary.tex").write_text(head.to_latex(index=False, escape=True))
     paired = paired_differences(episodes, seed=cfg.tables.seed, n_resamples=cfg.tables.bootstrap)
     paired.to_csv(out / "paired.csv", index=False)
     improvement_table(paired).to_csv(out / "improvement.csv", index=False)
     metrics = metrics_json(summary, cfg.sim.team_size)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
-    for f in ("episodes.csv", "decisions.csv"):
+    for f in ("episodes.csv", "decisions.csv", "policies.json"):
         shutil.copyfile(ev / f, out / f)
 
 

@@ -1,0 +1,7 @@
+# The paper's plain GCN-DQN, kept as a named variant for the ablation: the paper config with
+# uniform exploratory actions (no guide) and the 40 000-decision budget it was measured with.
+base: paper
+train:
+  decisions: 40000
+  dqn:
+    explore_guide: 0.0

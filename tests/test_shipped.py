@@ -1,0 +1,110 @@
+"""Shipped policies: a committed bundle per training seed stands in for training, gives the
+trained evaluation's episodes, and is refused when edited or trained under another config."""
+
+import gzip
+import json
+import shutil
+
+import pandas as pd
+import pytest
+
+from pipeline import config as config_module
+from pipeline.cache import CacheError, Pipeline
+from pipeline.config import ConfigError, load_config
+from pipeline.stages import STAGES
+from pipeline.stages.shipped import BUNDLE, FILES, bundle_dir, ship
+from tests.test_reliability import _cli, _one_line
+
+
+@pytest.fixture(scope="module")
+def shipped_root(smoke_outputs, tmp_path_factory):
+    """A copy of the smoke outputs with the smoke policy shipped into it."""
+    root, cfg = smoke_outputs
+    dst = tmp_path_factory.mktemp("shipped") / "root"
+    shutil.copytree(root, dst)
+    pipe = Pipeline(STAGES, root=dst)
+    folders = ship(cfg, pipe, log=lambda s: None)
+    return pipe, cfg, folders
+
+
+def test_a_bundle_holds_the_selected_policy_and_its_training_log(shipped_root):
+    pipe, cfg, (folder,) = shipped_root
+    assert folder == bundle_dir(cfg, 0, pipe.root)
+    bundle = json.loads((folder / BUNDLE).read_text())
+    sel, train = pipe.folder("select", cfg), pipe.folder("train", cfg)
+    assert bundle["select"]["key"] == sel.name and bundle["train"]["key"] == train.name
+    assert (folder / "policy.pt").read_bytes() == (sel / "policy.pt").read_bytes()
+    with gzip.open(folder / "train_log.csv.gz", "rb") as gz:
+        assert gz.read() == (train / "train_log.csv").read_bytes()
+    assert sorted(bundle["files"]) == sorted(FILES)
+    # shipping again writes the same bytes (nothing time-dependent), so a reshipped policy
+    # shows in git only when it changed
+    before = {f: (folder / f).read_bytes() for f in (BUNDLE, *FILES)}
+    ship(cfg, pipe, log=lambda s: None)
+    assert before == {f: (folder / f).read_bytes() for f in (BUNDLE, *FILES)}
+
+
+def test_shipped_policies_give_the_trained_evaluation(shipped_root):
+    pipe, cfg, _ = shipped_root
+    shipped_cfg = load_config("smoke", ["evaluate.policies=shipped"])
+    out = pipe.ensure("figures", shipped_cfg, log=lambda s: None)
+    assert not pipe.is_cached("train", load_config("smoke", ["train.decisions=301"]))
+    trained = pd.read_csv(pipe.folder("evaluate", cfg) / "episodes.csv")
+    shipped = pd.read_csv(pipe.folder("evaluate", shipped_cfg) / "episodes.csv")
+    assert pipe.folder("evaluate", cfg) != pipe.folder("evaluate", shipped_cfg)
+    timing = ["decision_ms"]
+    pd.testing.assert_frame_equal(trained.drop(columns=timing), shipped.drop(columns=timing))
+    used = json.loads((pipe.folder("evaluate", shipped_cfg) / "policies.json").read_text())
+    assert [u["source"] for u in used] == ["shipped"]
+    assert used[0]["sha256"] == json.loads((pipe.folder("evaluate", cfg) / "policies.json")
+                                           .read_text())[0]["sha256"]
+    assert (out / "fig4_learning_curve.png").is_file()
+    assert "shipped/" in (pipe.folder("tables", shipped_cfg) / "summary.md").read_text()
+
+
+def test_a_policy_trained_under_another_config_is_refused(shipped_root):
+    pipe, _, _ = shipped_root
+    proc = _cli(pipe.root, "evaluate", "--config", "smoke", "evaluate.policies=shipped",
+                "train.dqn.lr=0.001", timeout=120)
+    assert proc.returncode == 2
+    line = _one_line(proc, "config error: evaluate.policies=shipped")
+    assert "train.dqn.lr = 0.0005" in line and "0.001" in line
+
+
+def test_an_edited_or_missing_shipped_policy_is_named(shipped_root, tmp_path):
+    pipe, cfg, (folder,) = shipped_root
+    root = tmp_path / "root"
+    shutil.copytree(pipe.root, root, ignore=shutil.ignore_patterns("shipped", "evaluate"))
+    policy = bundle_dir(cfg, 0, root) / "policy.pt"
+    policy.write_bytes(policy.read_bytes()[:-1] + bytes([policy.read_bytes()[-1] ^ 1]))
+    proc = _cli(root, "evaluate", "--config", "smoke", "evaluate.policies=shipped")
+    assert proc.returncode == 2
+    assert "policy.pt: differs from bundle.json" in _one_line(proc, "cache error:")
+    shutil.rmtree(bundle_dir(cfg, 0, root))
+    proc = _cli(root, "status", "--config", "smoke", "evaluate.policies=shipped")
+    assert proc.returncode == 2
+    assert "python -m pipeline ship --config smoke" in _one_line(proc, "cache error:")
+
+
+def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypatch):
+    plain, paper = load_config("paper_plain"), load_config("paper")
+    assert plain.train.dqn.explore_guide == 0.0 and paper.train.dqn.explore_guide == 1.0
+    assert (plain.train.decisions, paper.train.decisions) == (40000, 20000)
+    assert plain.evaluate == paper.evaluate and plain.sim == paper.sim
+    (tmp_path / "a.yaml").write_text("base: b\nmaps: {count: 4}\n")
+    (tmp_path / "b.yaml").write_text("base: a\n")
+    (tmp_path / "c.yaml").write_text("base: nowhere\n")
+    monkeypatch.setattr(config_module, "CONF_DIR", tmp_path)
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config("a")
+    with pytest.raises(ConfigError, match="base: nowhere: no such config"):
+        load_config("c")
+
+
+def test_status_without_shipped_policies_needs_none(tmp_path):
+    """The trained path never reads the shipped folder."""
+    pipe, per_seed = Pipeline(STAGES, root=tmp_path), ("train", "select", "shipped")
+    listed = pipe.status(load_config("smoke"), only_as_variants=per_seed)
+    assert all(not name.startswith("shipped") for name, *_ in listed)
+    with pytest.raises(CacheError, match="no shipped policy"):
+        pipe.status(load_config("smoke", ["evaluate.policies=shipped"]), only_as_variants=per_seed)
