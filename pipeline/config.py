@@ -412,6 +412,12 @@ class Sweep:
     comms: list[str] = spec(["perfect"])
     map_sets: list[str] = spec(["main"])
     noises: list[str] = spec(["paper"])
+    # Episode seeds per map (0 = evaluate.seeds) and how many training seeds' policies (the
+    # first k of train.seeds; 0 = all) its learned cells run: a sweep can be cheaper than the
+    # base cell, whose episodes carry the paired comparisons. A cell in several sweeps runs the
+    # most any of them asks for.
+    seeds: int = spec(0, ge=0)
+    train_seeds: int = spec(0, ge=0)
 
 
 @dataclass

@@ -71,21 +71,28 @@ def episode_seed(base_seed: int, map_set: str, map_index: int, seed_index: int) 
 def cells(cfg: Config) -> list[tuple[str, int, str, str, str]]:
     """(method, team size, comm name, map set, noise name) of the grid's cells, base cell
     first."""
+    return list(extents(cfg))
+
+
+def extents(cfg: Config) -> dict[tuple[str, int, str, str, str], tuple[int, int]]:
+    """{cell: (episode seeds per map, training seeds)} in the grid's order, base cell first:
+    the base cell runs evaluate.seeds and every training seed; a sweep's cells what the sweep
+    asks for (0 = the same), the most of all the sweeps naming a cell."""
     ev = cfg.evaluate
-    out = [(m, cfg.sim.team_size, "perfect", "main", PAPER_NOISE) for m in ev.methods]
+    everything = (ev.seeds, len(cfg.train.seeds))
+    out: dict = {(m, cfg.sim.team_size, "perfect", "main", PAPER_NOISE): everything
+                 for m in ev.methods}
     for sw in ev.sweeps:
+        extent = (sw.seeds or ev.seeds, min(sw.train_seeds or everything[1], everything[1]))
         for nz in sw.noises:
             for ms in sw.map_sets:
                 for c in sw.comms:
                     for n in sw.team_sizes:
                         for m in sw.methods:
-                            out.append((m, n, c, ms, nz))
-    seen, unique = set(), []
-    for c in out:
-        if c not in seen:
-            seen.add(c)
-            unique.append(c)
-    return unique
+                            old = out.get((m, n, c, ms, nz), (0, 0))
+                            out[(m, n, c, ms, nz)] = (max(old[0], extent[0]),
+                                                      max(old[1], extent[1]))
+    return out
 
 
 def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: dict[int, bytes] | None,
@@ -95,13 +102,13 @@ def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: dict[int, byt
     comms = {"perfect": PERFECT, **{c.name: c for c in cfg.evaluate.comm_settings}}
     noises = {PAPER_NOISE: None, **{nz.name: nz for nz in cfg.evaluate.noise_settings}}
     tasks = []
-    for method, n, comm, ms, nz in cells(cfg):
-        policies = sorted((weights or {}).items()) if methods.is_learned(method) else \
-            [(None, None)]
+    for (method, n, comm, ms, nz), (n_seeds, n_train) in extents(cfg).items():
+        policies = [(t, weights[t]) for t in cfg.train.seeds[:n_train] if t in (weights or {})] \
+            if methods.is_learned(method) else [(None, None)]
         setting = NO_COMM if method in methods.NO_COMMUNICATION else comms[comm]
         params = tuple(sorted(methods.planner_params(method, cfg.planners).items()))
         for world in map_sets[ms]:
-            for s in range(cfg.evaluate.seeds):
+            for s in range(n_seeds):
                 for train_seed, w in policies:
                     tasks.append(EvalTask(
                         method=method, map_set=ms, map_index=world.index, seed_index=s,

@@ -1,6 +1,7 @@
 """Evaluation: paired episodes, baseline behaviour, failures as rows, executors agree."""
 
 import dataclasses
+from collections import Counter
 
 import numpy as np
 import pandas as pd
@@ -35,6 +36,31 @@ def test_grid_is_the_product_without_duplicates(paper_cfg):
     c = cells(cfg)
     assert len(c) == len(set(c))
     assert {m for m, *_ in c} == set(cfg.evaluate.methods)
+
+
+def test_a_sweep_runs_the_episode_and_training_seeds_it_asks_for(smoke):
+    cfg = load_config("smoke", [
+        "train.seeds=[4,2,7]", "evaluate.seeds=2", "evaluate.methods=[learned,nearest]",
+        "evaluate.sweeps=[{name: a, methods: [learned, nearest], team_sizes: [2], seeds: 1,"
+        " train_seeds: 2}, {name: b, methods: [learned], team_sizes: [2], seeds: 3}]"])
+    sets = {"main": generate_maps(cfg.maps)}
+    weights = {s: bytes([s]) for s in (2, 4, 7)}
+    count = Counter((t.method, t.team_size, t.train_seed)
+                    for t in grid(cfg, sets, weights, reward_params(cfg), net_params(cfg)))
+    maps = cfg.maps.count
+    # the base cell: every episode seed and every policy
+    assert {count[("learned", 3, s)] for s in (4, 2, 7)} == {2 * maps}
+    assert count[("nearest", 3, None)] == 2 * maps
+    # sweep a alone would run the first two training seeds on one episode seed; sweep b names
+    # the learned cell too, with three episode seeds and all training seeds: the most of both
+    assert [count[("learned", 2, s)] for s in (4, 2, 7)] == [3 * maps] * 3
+    assert count[("nearest", 2, None)] == 1 * maps
+    one = load_config("smoke", ["train.seeds=[4,2,7]", "evaluate.methods=[nearest]",
+                                "evaluate.sweeps=[{name: a, methods: [learned], seeds: 1,"
+                                " train_seeds: 2, team_sizes: [2]}]"])
+    seeds = {t.train_seed for t in grid(one, sets, weights, reward_params(one), net_params(one))
+             if t.method == "learned"}
+    assert seeds == {4, 2}   # the first two of train.seeds, in its order
 
 
 def test_paired_methods_see_the_same_start_and_noise(tasks):

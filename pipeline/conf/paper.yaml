@@ -22,21 +22,23 @@ train:
     # "Guided exploration"); paper_plain.yaml is the paper's uniform exploration
     explore_guide: 1.0
 evaluate:
-  seeds: 1
+  # two episode seeds per map in the base cell (the paired claims); the sweeps run one, and the
+  # first training seed's policy except on the other map sizes (generalisation, every seed)
+  seeds: 2
   map_sets:
     # beyond the paper: smaller and larger areas at the same landmark density
     - {name: small, size: 40.0, landmarks: 5}
     - {name: large, size: 120.0, landmarks: 45}
   sweeps:
     - {name: team_size, methods: [learned, nearest, em], team_sizes: [2, 4, 5],
-       comms: [perfect], map_sets: [main]}
+       comms: [perfect], map_sets: [main], seeds: 1, train_seeds: 1}
     - {name: comms, methods: [learned, nearest, cost_utility], team_sizes: [3],
-       comms: [range20, drop50, delay10], map_sets: [main]}
+       comms: [range20, drop50, delay10], map_sets: [main], seeds: 1, train_seeds: 1}
     - {name: map_size, methods: [learned, nearest, em], team_sizes: [3],
-       comms: [perfect], map_sets: [small, large]}
+       comms: [perfect], map_sets: [small, large], seeds: 1}
     # the paper's noise against a step between and the bounds used as sigma (harsh)
     - {name: noise, methods: [learned, nearest, em], team_sizes: [3], comms: [perfect],
-       map_sets: [main], noises: [mid, harsh]}
+       map_sets: [main], noises: [mid, harsh], seeds: 1, train_seeds: 1}
 figures:
   dpi: 110
   docs: true
