@@ -16,7 +16,7 @@ from pathlib import Path
 from pipeline.config import ConfigError, available_configs, load_config
 
 COMMANDS = ("maps", "train", "select", "evaluate", "tables", "figures", "all", "status", "diff",
-            "bench", "ship")
+            "bench", "ship", "ablation")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -28,6 +28,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--base", default="HEAD", help="diff: the commit to compare with")
     ap.add_argument("--reference", action="store_true",
                     help="diff: compare with results/reference/NAME.json at --base")
+    ap.add_argument("--against", nargs="+", default=[], metavar="NAME",
+                    help="ablation: the configs whose learned policies to compare")
     ap.add_argument("--check", action="store_true",
                     help="diff: exit 1 when a metric moved beyond tolerance")
     return ap
@@ -117,6 +119,9 @@ def _run(args, cfg, pipe) -> int:
     if args.command == "bench":
         from pipeline.stages import bench
         return bench.main(cfg)
+    if args.command == "ablation":
+        from pipeline.stages import ablation
+        return ablation.main(cfg, pipe, args.against, args.overrides)
     if args.command == "ship":
         from pipeline.stages import shipped
         shipped.ship(cfg, pipe)

@@ -9,7 +9,7 @@ import pytest
 from pipeline.analysis.aggregate import (improvement_table, iqm, metrics_json,
                                          paired_differences,
                                          probability_of_improvement, stratified_bootstrap_ci,
-                                         summarise)
+                                         summarise, variant_table)
 from pipeline.analysis.diffing import Tolerance, compare, format_rows
 
 
@@ -29,6 +29,23 @@ def _episodes():
                  "map_set": "main", "map": 2,
                  "seed": 2, "success": False, "failed": True, "why": "error: boom"})
     return pd.DataFrame(rows)
+
+
+def test_variant_table_pairs_each_variant_with_each_baseline():
+    ep = _episodes()
+    ep = ep[~ep["failed"]].assign(return_mean=lambda d: 100 * d["exploration_ratio"])
+    # a variant that earns 5 more than "a" on every episode, from another run (a second
+    # training seed of it averages in per episode)
+    c = ep[ep["method"] == "a"].assign(method="a[other]", train_seed=0,
+                                       return_mean=lambda d: d["return_mean"] + 5)
+    c2 = c.assign(train_seed=1, return_mean=lambda d: d["return_mean"] + 2)
+    t = variant_table(pd.concat([ep, c, c2]), ["a", "a[other]"], ["b"], n_resamples=200,
+                      against=("return_mean",)).set_index("variant")
+    a_minus_b = 100 * (np.array([0.9, 0.8, 0.7, 0.9, 0.6, 0.8]) -
+                       np.array([0.5, 0.6, 0.7, 0.4, 0.6, 0.5])).mean()
+    assert t.loc["a", "return_mean - b"].startswith(f"{a_minus_b:+.3f}")
+    assert t.loc["a[other]", "return_mean - b"].startswith(f"{a_minus_b + 6:+.3f}")
+    assert t.loc["a", "success_rate"].startswith("0.333")   # 0.9 twice of six
 
 
 def test_iqm_is_the_25_percent_trimmed_mean():

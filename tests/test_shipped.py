@@ -90,7 +90,8 @@ def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypat
     plain, paper = load_config("paper_plain"), load_config("paper")
     assert plain.train.dqn.explore_guide == 0.0 and paper.train.dqn.explore_guide == 1.0
     assert (plain.train.decisions, paper.train.decisions) == (40000, 20000)
-    assert plain.evaluate == paper.evaluate and plain.sim == paper.sim
+    assert plain.sim == paper.sim and plain.evaluate.seeds == paper.evaluate.seeds
+    assert plain.evaluate.methods == ["learned"]
     (tmp_path / "a.yaml").write_text("base: b\nmaps: {count: 4}\n")
     (tmp_path / "b.yaml").write_text("base: a\n")
     (tmp_path / "c.yaml").write_text("base: nowhere\n")
@@ -108,3 +109,10 @@ def test_status_without_shipped_policies_needs_none(tmp_path):
     assert all(not name.startswith("shipped") for name, *_ in listed)
     with pytest.raises(CacheError, match="no shipped policy"):
         pipe.status(load_config("smoke", ["evaluate.policies=shipped"]), only_as_variants=per_seed)
+
+
+def test_an_ablation_needs_the_same_episodes(tmp_path):
+    proc = _cli(tmp_path, "ablation", "--config", "smoke", "--against", "paper")
+    assert proc.returncode == 2
+    assert "paper differs from smoke in maps" in _one_line(proc, "config error: ablation:")
+    assert list(tmp_path.iterdir()) == []

@@ -158,3 +158,38 @@ def paired_differences(episodes: pd.DataFrame, seed: int = 0, n_resamples: int =
                                      wide[a].loc[both].reset_index(),
                                      wide[b].loc[both].reset_index(), metric, better)})
     return pd.DataFrame(rows)
+
+
+def base_cell(episodes: pd.DataFrame, team_size: int) -> pd.DataFrame:
+    """The base cell's episodes: the main map set, the default team size, perfect communication
+    (or none, for the methods without it) and the sim section's noise."""
+    keep = (episodes["map_set"] == "main") & (episodes["team_size"] == team_size) & \
+        episodes["comm"].isin(BASE_COMMS) & (episodes["noise"] == "paper")
+    return episodes[keep]
+
+
+def variant_table(episodes: pd.DataFrame, variants: list[str], baselines: list[str],
+                  seed: int = 0, n_resamples: int = 2000,
+                  against=("return_mean", "rmse_pose", "success_rate")) -> pd.DataFrame:
+    """One row per variant (a method of `episodes`, which holds one cell): the mean [95 %] of
+    the headline metrics, and for each baseline and metric in `against` the paired mean
+    difference [95 %] (probability of improvement) over the episodes both ran."""
+    summary = summarise(episodes, seed, n_resamples).set_index(["method", "metric"])
+    paired = paired_differences(episodes, seed, n_resamples, metrics=against)
+    paired = paired.set_index(["method", "baseline", "metric"])
+    rows = []
+    for v in variants:
+        row = {"variant": v}
+        for m in ("success_rate", "exploration_ratio", "rmse_pose", "rmse_landmark",
+                  "distance_total"):
+            s = summary.loc[(v, m)]
+            row[m] = f"{s['mean']:.3f} [{s['ci_lo']:.3f}, {s['ci_hi']:.3f}]"
+        ret = episodes.loc[episodes["method"] == v, "return_mean"]
+        row["return"] = f"{ret.mean():.1f}"
+        for b in baselines:
+            for m in against:
+                p = paired.loc[(v, b, m)]
+                row[f"{m} - {b}"] = (f"{p['mean_diff']:+.3f} [{p['ci_lo']:+.3f}, "
+                                     f"{p['ci_hi']:+.3f}] P={p['p_improvement']:.2f}")
+        rows.append(row)
+    return pd.DataFrame(rows)

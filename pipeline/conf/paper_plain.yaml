@@ -5,3 +5,9 @@ train:
   decisions: 40000
   dqn:
     explore_guide: 0.0
+evaluate:
+  # the ablation pairs these learned rows with the paper config's episodes (same maps and
+  # episode seeds), so the baselines and sweeps are not run again
+  methods: [learned]
+  sweeps: []
+  map_sets: []
