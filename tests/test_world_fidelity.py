@@ -207,8 +207,14 @@ def test_noise_settings_enter_the_grid_paired():
     paper = [t for t in tasks if t.noise_name == "paper" and t.method == "nearest"
              and t.team_size == 3 and t.comm.name == "perfect"]
     assert {t.method for t in harsh} == {"learned", "nearest", "em"}
-    # the learned method once per training seed, on the same episode
-    assert sorted(t.train_seed for t in harsh if t.method == "learned") == [0, 1]
+    # the base cell runs the learned method once per training seed on the same episode; the
+    # paper config's noise sweep the first training seed's policy
+    base = [t for t in tasks if t.noise_name == "paper" and t.method == "learned"
+            and t.team_size == 3 and t.comm.name == "perfect" and t.map_set == "main"
+            and t.seed_index == 0]
+    assert sorted(t.train_seed for t in base) == [0, 1]
+    assert len({t.episode_seed for t in base}) == 1
+    assert sorted(t.train_seed for t in harsh if t.method == "learned") == [0]
     assert harsh[0].episode_seed == paper[0].episode_seed
     assert harsh[0].episode_id.endswith("|harsh") and len({t.episode_id for t in tasks}) == \
         len(tasks)
