@@ -28,8 +28,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--base", default="HEAD", help="diff: the commit to compare with")
     ap.add_argument("--reference", action="store_true",
                     help="diff: compare with results/reference/NAME.json at --base")
-    ap.add_argument("--against", nargs="+", default=[], metavar="NAME",
-                    help="ablation: the configs whose learned policies to compare")
+    ap.add_argument("--against", action="append", default=[], metavar="NAME",
+                    help="ablation: a config whose learned policy to compare (repeatable)")
     ap.add_argument("--check", action="store_true",
                     help="diff: exit 1 when a metric moved beyond tolerance")
     return ap

@@ -157,7 +157,9 @@ def paired_differences(episodes: pd.DataFrame, seed: int = 0, n_resamples: int =
                                  "p_improvement": probability_of_improvement(
                                      wide[a].loc[both].reset_index(),
                                      wide[b].loc[both].reset_index(), metric, better)})
-    return pd.DataFrame(rows)
+    # (a grid of one method has no pairs: the columns still say what the table holds)
+    return pd.DataFrame(rows, columns=keys + ["method", "baseline", "metric", "n", "mean_diff",
+                                             "ci_lo", "ci_hi", "p_improvement"])
 
 
 def base_cell(episodes: pd.DataFrame, team_size: int) -> pd.DataFrame:
