@@ -69,7 +69,8 @@ def test_episode_knowledge_follows_comms(paper_world, paper_cfg):
             local = env.local_map(r)
             others = [s for s in range(env.n) if s != r]
             if drop == 1.0:
-                assert all(local.n_poses[s] == 0 for s in others) and local.goals == {}
+                # of a teammate r holds only the start the team shared (its own estimator)
+                assert all(local.n_poses[s] == 1 for s in others) and local.goals == {}
                 assert (local.landmarks == env.knowledge.seen[r]).all()
             else:
                 # robot s had t - delay + 1 poses when it sent the newest message r holds

@@ -131,7 +131,7 @@ def test_em_prefers_a_revisit_when_the_pose_is_uncertain(env):
         ready, *_ = env.step({r: target + [2.5, 0.0] for r in ready})
     lm_id = next(iter(env.knowledge.slam.landmarks))
     env.observe(0)
-    lm = env.knowledge.landmark_xy[lm_id]
+    lm = env.knowledge.landmark_xy[0][lm_id]
     vm = env.knowledge.maps[0]
     away = np.array([1.0, 0.0]) if lm[0] < 40 else np.array([-1.0, 0.0])
     here = lm + 15.0 * away

@@ -165,7 +165,7 @@ def test_episode_map_equals_recomputation_after_a_real_loop_closure(paper_world,
         goals = {}
         for r in ready:
             obs = env.observe(r)  # refreshes robot r's map
-            if env.knowledge.material_step > 0 and env.knowledge.material_step >= env.t - 10:
+            if 0 < env.knowledge.material_step[0] >= env.t - 10:
                 vm = env.knowledge.maps[r]
                 poses, _ = env.knowledge.slam.estimate()
                 flat = np.concatenate(poses)

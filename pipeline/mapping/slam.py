@@ -1,4 +1,5 @@
-"""Multi-robot factor-graph SLAM on one joint gtsam iSAM2 (the centralised mode).
+"""Multi-robot factor-graph SLAM on one gtsam iSAM2: the team's joint graph (the centralised mode),
+or one robot's graph of what it has measured and received (`pipeline.sim.estimators`).
 
 Keys: robot r's i-th pose is `gtsam.symbol(ROBOT_CHARS[r], i)`, landmark j is `L(j)`.
 Factors, as in the paper's Eq. 1-3:
@@ -98,7 +99,7 @@ class TeamSlam:
     """The team's joint factor graph, solved incrementally with iSAM2."""
 
     def __init__(self, n_robots: int, noise: NoiseModel, params: SlamParams,
-                 record: bool = False):
+                 record: bool = False, own: int | None = None):
         if not 1 <= n_robots <= MAX_ROBOTS:
             raise ValueError(f"team size must be 1..{MAX_ROBOTS}, got {n_robots}")
         self.n = n_robots
@@ -108,6 +109,11 @@ class TeamSlam:
         self.landmarks: dict[int, int] = {}    # landmark id -> robot that first observed it
         self.current = np.zeros((n_robots, 3))  # estimate of each robot's newest pose
         self.current_cov = np.zeros((n_robots, 3, 3))
+        # A robot's own estimator (`own` = its index) refreshes only its own newest pose and its
+        # marginal covariance after an update, a teammate's newest pose when its next odometry
+        # needs it as the initial guess (`_stale`); the joint graph (None) every robot's.
+        self.own = own
+        self._stale: set[int] = set()
         self.updates: list[tuple[gtsam.NonlinearFactorGraph, gtsam.Values]] | None = (
             [] if record else None)            # for replaying the same factors (benchmarks)
         self._graph = gtsam.NonlinearFactorGraph()
@@ -137,6 +143,10 @@ class TeamSlam:
     def add_odometry(self, robot: int, z: np.ndarray, distance: float) -> None:
         """Odometry `z` of a step of commanded `distance` m (which sets its noise model)."""
         i = self.n_poses[robot]
+        if robot in self._stale:   # the estimate after the last update, as the joint graph has
+            p = self.isam.calculateEstimatePose2(pose_key(robot, i - 1))
+            self.current[robot] = (p.x(), p.y(), p.theta())
+            self._stale.discard(robot)
         rel = _pose2(z)
         self._graph.add(gtsam.BetweenFactorPose2(pose_key(robot, i - 1), pose_key(robot, i), rel,
                                                  self.noise.odometry(distance)))
@@ -168,6 +178,12 @@ class TeamSlam:
             pose_key(a, self.n_poses[a] - 1), pose_key(b, self.n_poses[b] - 1), _pose2(z),
             self.noise.rendezvous))
 
+    def add_between(self, a: int, ia: int, b: int, ib: int, z: np.ndarray) -> None:
+        """A rendezvous observation made earlier: robot a's pose ia observed robot b's pose ib
+        (both already in the graph)."""
+        self._graph.add(gtsam.BetweenFactorPose2(pose_key(a, ia), pose_key(b, ib), _pose2(z),
+                                                 self.noise.rendezvous))
+
     def update(self) -> None:
         """One iSAM2 update with everything added since the last one; refreshes current poses."""
         if self.updates is not None:
@@ -177,6 +193,9 @@ class TeamSlam:
         self._graph = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
         for r in range(self.n):
+            if self.own is not None and r != self.own:
+                self._stale.add(r)
+                continue
             k = pose_key(r, self.n_poses[r] - 1)
             p = self.isam.calculateEstimatePose2(k)
             self.current[r] = (p.x(), p.y(), p.theta())

@@ -76,7 +76,7 @@ def mapping_params(sim: SimConfig, world: MapSpec) -> tuple[VirtualMapParams, Fr
 
 class TeamEnv:
     def __init__(self, world: MapSpec, sim: SimConfig, team_size: int | None = None,
-                 record_slam: bool = False, time_maps: bool = False):
+                 record_slam: bool = False, time_maps: bool = False, estimation: str = "auto"):
         self.world = world
         self.cfg = sim
         self.n = team_size or sim.team_size
@@ -84,7 +84,9 @@ class TeamEnv:
             raise ValueError(f"team of {self.n} but map {world.index} stores "
                              f"{len(world.starts)} starts")
         self.noise, self.slam_params, self.apf, self.comm_params = sim_params(sim)
-        self.record_slam, self.time_maps = record_slam, time_maps
+        # "auto": a SLAM estimator per robot under imperfect communication, one joint graph
+        # otherwise (`pipeline.sim.knowledge`); "joint" / "per_robot" force one or the other
+        self.record_slam, self.time_maps, self.estimation = record_slam, time_maps, estimation
         self.vm_params, self.frontier_params = mapping_params(sim, world)
 
     # -- episode control -------------------------------------------------------------------------
@@ -98,7 +100,7 @@ class TeamEnv:
             n, len(self.world.landmarks), self.noise, self.slam_params, self.comm_params,
             np.random.default_rng(streams[3 * n]), self.vm_params, self.frontier_params,
             sim.mapping.keyframe_every, sim.sonar.max_range, sim.motion.step_length,
-            record_slam=self.record_slam, time_maps=self.time_maps)
+            record_slam=self.record_slam, time_maps=self.time_maps, estimation=self.estimation)
         self.monitors = [apf.ProgressMonitor(sim.apf.stuck_steps, sim.apf.progress_min)
                          for _ in range(n)]
         tw, kn = self.true_world, self.knowledge
@@ -161,7 +163,7 @@ class TeamEnv:
     def _advance(self) -> None:
         """One team step: drive, sense, rendezvous, solve, communicate, map."""
         tw, kn = self.true_world, self.knowledge
-        for r, (z, dist) in enumerate(tw.drive(kn.slam.current, self.goals)):
+        for r, (z, dist) in enumerate(tw.drive(kn.believed_poses(), self.goals)):
             kn.add_odometry(r, z, dist)
         for r in range(self.n):
             kn.add_landmarks(r, *tw.sonar(r))
@@ -174,7 +176,7 @@ class TeamEnv:
         kn.update(tw.t, tw.poses)
 
     def _goal_distance(self, r: int) -> float:
-        c, g = self.knowledge.slam.current[r], self.goals[r]
+        c, g = self.knowledge.believed_poses()[r], self.goals[r]
         return math.hypot(c[0] - g[0], c[1] - g[1])
 
     def _check_end(self) -> None:

@@ -4,7 +4,8 @@ Rows (name, value, unit, target, note):
   - simulator + SLAM: robot-steps per second of a 3-robot, 300-step episode on paper map 0 with a
     fixed goal sequence, beside the SLAM-only floor (the same factors replayed into a bare iSAM2)
     measured in the same run; the ratio is our time over the floor's. The virtual-map update,
-    timed separately in the same episode, is not part of this row.
+    timed separately in the same episode, is not part of this row. The same episode under 50 %
+    message drops with one SLAM estimator per robot, against one joint graph.
   - covariances at decision time for every pose and landmark of that episode's final graph: one
     `marginalCovariance` per variable from iSAM2, against a joint `gtsam.Marginals`.
   - virtual-map update per team step, and the exploration graph (with its covariances, virtual-map
@@ -52,14 +53,16 @@ def _goal_sequence(world, n_robots: int, count: int, rng: np.random.Generator) -
     return goals
 
 
-def _bench_env(cfg: Config, record: bool) -> TeamEnv:
+def _bench_env(cfg: Config, record: bool, drop: float = 0.0,
+               estimation: str = "auto") -> TeamEnv:
     maps_cfg = dataclasses.replace(cfg.maps, robots=max(cfg.maps.robots, BENCH_TEAM))
     world = generate_map(maps_cfg, 0)
     sim = dataclasses.replace(
         cfg.sim, team_size=BENCH_TEAM,
         episode=dataclasses.replace(cfg.sim.episode, max_steps=BENCH_STEPS, sigma_max=1e9,
-                                    eta_min=1.0))
-    return TeamEnv(world, sim, record_slam=record, time_maps=True)
+                                    eta_min=1.0),
+        comms=dataclasses.replace(cfg.sim.comms, drop=drop))
+    return TeamEnv(world, sim, record_slam=record, time_maps=True, estimation=estimation)
 
 
 def run_nf_episode(cfg: Config):
@@ -80,9 +83,9 @@ def run_nf_episode(cfg: Config):
             return env, seconds
 
 
-def run_episode(cfg: Config, record: bool = True):
+def run_episode(cfg: Config, record: bool = True, drop: float = 0.0, estimation: str = "auto"):
     """A 3-robot, 300-step episode on paper map 0 with a fixed goal sequence; returns the env."""
-    env = _bench_env(cfg, record)
+    env = _bench_env(cfg, record and estimation != "per_robot" and drop == 0, drop, estimation)
     goals = _goal_sequence(env.world, BENCH_TEAM, 200, np.random.default_rng(BENCH_SEED))
     nxt = [0] * BENCH_TEAM
     ready, _ = env.reset(seed=BENCH_SEED)
@@ -119,6 +122,13 @@ def rows(cfg: Config) -> list[tuple[str, float, str, str, str]]:
     out.append(("SLAM-only floor (replay)", steps / t_floor, "robot-steps/s", "", ""))
     out.append(("sim+SLAM / floor time", t_sim / t_floor, "x", "<= 3", ""))
     out.append(("sim+SLAM per team step", 1e3 * t_sim / env.t, "ms", "", ""))
+    # the same episode under 50 % message drops: one estimator per robot against one joint
+    # graph (virtual maps included in both)
+    t_per = _median_time(lambda: run_episode(cfg, False, 0.5, "auto"), repeats)
+    t_joint = _median_time(lambda: run_episode(cfg, False, 0.5, "joint"), repeats)
+    out.append(("drop50 episode, per-robot SLAM", 1e3 * t_per / BENCH_STEPS, "ms/step", "", ""))
+    out.append(("drop50 episode, joint SLAM", 1e3 * t_joint / BENCH_STEPS, "ms/step", "", ""))
+    out.append(("drop50 per-robot / joint time", t_per / t_joint, "x", "<= 3.5", ""))
 
     slam = env.knowledge.slam
     keys = [pose_key(r, i) for r in range(slam.n) for i in range(slam.n_poses[r])]
@@ -308,7 +318,8 @@ def grid_rows(cfg: Config) -> list[tuple]:
     from pipeline.agents.gcn_dqn import QNetwork
     buf = io.BytesIO()
     torch.save(QNetwork(net_params(cfg)).state_dict(), buf)
-    tasks = grid(small, sets, buf.getvalue(), reward_params(cfg), net_params(cfg))
+    tasks = grid(small, sets, {small.train.seeds[0]: buf.getvalue()}, reward_params(cfg),
+                 net_params(cfg))
     t0 = time.perf_counter()
     res = LocalExecutor(1).map(run_task, tasks)
     dt = time.perf_counter() - t0
