@@ -116,3 +116,17 @@ def test_an_ablation_needs_the_same_episodes(tmp_path):
     assert proc.returncode == 2
     assert "paper differs from smoke in maps" in _one_line(proc, "config error: ablation:")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_key_added_after_shipping_matches_at_its_default():
+    from pipeline.stages.shipped import _first_difference
+    default = {"train": {"lr": 1.0, "new_knob": 0.0}}
+    shipped = {"train": {"lr": 1.0}}
+    assert _first_difference(shipped, {"train": {"lr": 1.0, "new_knob": 0.0}}, default) is None
+    assert _first_difference(shipped, {"train": {"lr": 1.0, "new_knob": 0.5}}, default) == \
+        ("train.new_knob", "(absent)", 0.5)
+    assert _first_difference(shipped, {"train": {"lr": 2.0, "new_knob": 0.0}}, default) == \
+        ("train.lr", 1.0, 2.0)
+    # a key the running schema no longer has is a difference
+    assert _first_difference({"train": {"lr": 1.0, "old": 3}}, {"train": {"lr": 1.0}},
+                             default) == ("train.old", 3, "(absent)")

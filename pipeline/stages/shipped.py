@@ -10,7 +10,7 @@ SHA-256 of each file).
 With `evaluate.policies=shipped` the evaluation and the figures read this stage instead of
 select and train. The stage checks the bundle's files against bundle.json and the config its
 policy was trained with against the running config (a mismatch names the first key that
-differs), then writes policy.pt, train_log.csv, heldout.json and selection.csv: the file names
+differs; a key added to the schema since, at its default, matches), then writes policy.pt, train_log.csv, heldout.json and selection.csv: the file names
 the evaluation and the figures read from select and train. Its key covers the bundle's bytes.
 """
 
@@ -93,14 +93,26 @@ def reads(cfg: Config, root: Path) -> dict[str, Path]:
     return {f: d / f for f in (BUNDLE, *FILES)}
 
 
-def _first_difference(a, b, prefix: str = "") -> tuple[str, object, object] | None:
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in sorted(set(a) | set(b)):
-            d = _first_difference(a.get(k), b.get(k), f"{prefix}.{k}" if prefix else k)
+MISSING = object()
+
+
+def _first_difference(shipped, now, default, prefix: str = "") -> tuple[str, object, object] | None:
+    """The first dotted key whose value differs between the bundle's config and the running
+    one. A key the bundle does not record was added to the schema after it was shipped: it
+    matches while the running value is the schema's default (new keys default to the old
+    behaviour)."""
+    if isinstance(shipped, dict) and isinstance(now, dict):
+        for k in sorted(set(shipped) | set(now)):
+            d = _first_difference(shipped.get(k, MISSING), now.get(k, MISSING),
+                                  default.get(k, MISSING) if isinstance(default, dict) else MISSING,
+                                  f"{prefix}.{k}" if prefix else k)
             if d:
                 return d
         return None
-    return None if a == b else (prefix, a, b)
+    if shipped is MISSING and now == default:
+        return None
+    return None if shipped == now else (prefix, "(absent)" if shipped is MISSING else shipped,
+                                        "(absent)" if now is MISSING else now)
 
 
 def run(cfg: Config, inputs: dict, out: Path) -> None:
@@ -110,7 +122,8 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
         if _sha(inputs[f]) != bundle["files"].get(f):
             raise CacheError(f"{where / f}: differs from {BUNDLE} (edited or cut short); ship "
                              f"it again with `python -m pipeline ship --config {cfg.name}`")
-    diff = _first_difference(bundle["config"], stage_config(select_stage.STAGE, cfg))
+    diff = _first_difference(bundle["config"], stage_config(select_stage.STAGE, cfg),
+                             stage_config(select_stage.STAGE, Config()))
     if diff:
         key, shipped, now = diff
         raise ConfigError(f"evaluate.policies=shipped: the policy in {where} was trained with "
