@@ -12,7 +12,7 @@ from pipeline.config import load_config
 from pipeline.evaluation import grid, run_task
 from pipeline.mapping.slam import TeamSlam
 from pipeline.sim.episode import TeamEnv
-from pipeline.sim.estimators import LANDMARKS, ODOMETRY, RENDEZVOUS, RobotEstimators
+from pipeline.sim.estimators import ODOMETRY, RENDEZVOUS, RobotEstimators
 from pipeline.sim.world import generate_map
 from tests.conftest import sim_with
 
@@ -38,13 +38,13 @@ def _drive(env, seed, steps, goal_offsets=((30.0, 5.0), (5.0, 30.0), (-20.0, 25.
 
 
 @pytest.fixture(scope="module")
-def cfg():
-    return load_config("paper")
+def cfg(paper_cfg):
+    return paper_cfg
 
 
 @pytest.fixture(scope="module")
-def world(cfg):
-    return generate_map(cfg.maps, 3)
+def world(paper_cfg):
+    return generate_map(paper_cfg.maps, 3)
 
 
 def test_with_nothing_lost_every_robot_estimator_is_the_joint_graph(cfg, world):
@@ -69,7 +69,8 @@ def test_with_nothing_lost_every_robot_estimator_is_the_joint_graph(cfg, world):
     np.testing.assert_allclose(ep["rmse_pose"], ej["rmse_pose"], atol=1e-9)
 
 
-def test_without_communication_a_robot_estimates_from_its_own_measurements_alone(cfg, world):
+def test_without_communication_a_robot_estimates_from_its_own_measurements_alone(
+        cfg, world, monkeypatch):
     """drop = 1: robot r's graph equals a SLAM of r's own log (and the shared start), built
     here record by record; its rendezvous observations of teammates never enter it."""
     env = TeamEnv(world, _sim(cfg, drop=1.0))
@@ -80,11 +81,8 @@ def test_without_communication_a_robot_estimates_from_its_own_measurements_alone
         start["args"] = args
         real(self, *args)
 
-    RobotEstimators.initialize = keep
-    try:
-        _drive(env, 2, 70)
-    finally:
-        RobotEstimators.initialize = real
+    monkeypatch.setattr(RobotEstimators, "initialize", keep)
+    _drive(env, 2, 70)
     est = env.knowledge.estimators
     for r in range(env.n):
         solo = TeamSlam(env.n, env.noise, env.slam_params, own=r)

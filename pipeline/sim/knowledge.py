@@ -68,9 +68,10 @@ class TeamKnowledge:
         self.seen = np.zeros((n, n_landmarks), bool)      # landmarks each robot observed itself
         self.known_lm = np.zeros((n, n_landmarks), bool)  # own + relayed by teammates
         # each robot's newest estimate of each landmark (one shared array with the joint graph)
-        shared = np.full((n_landmarks, 2), np.nan)
-        self.landmark_xy = [np.full((n_landmarks, 2), np.nan) for _ in range(n)] \
-            if self.per_robot else [shared] * n
+        self.landmark_xy = [np.full((n_landmarks, 2), np.nan)
+                            for _ in range(n if self.per_robot else 1)]
+        if not self.per_robot:
+            self.landmark_xy *= n
         self.lm_obs = [([], []) for _ in range(n)]   # per robot: (pose indices, landmark ids)
         self.team_map = VirtualMap(vm)
         self.maps = ([self.team_map] * n if comms.perfect

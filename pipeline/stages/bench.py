@@ -85,7 +85,7 @@ def run_nf_episode(cfg: Config):
 
 def run_episode(cfg: Config, record: bool = True, drop: float = 0.0, estimation: str = "auto"):
     """A 3-robot, 300-step episode on paper map 0 with a fixed goal sequence; returns the env."""
-    env = _bench_env(cfg, record and estimation != "per_robot" and drop == 0, drop, estimation)
+    env = _bench_env(cfg, record, drop, estimation)
     goals = _goal_sequence(env.world, BENCH_TEAM, 200, np.random.default_rng(BENCH_SEED))
     nxt = [0] * BENCH_TEAM
     ready, _ = env.reset(seed=BENCH_SEED)

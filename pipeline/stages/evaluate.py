@@ -63,17 +63,12 @@ def policies(cfg: Config, inputs: dict) -> dict[int, bytes] | None:
     return {s: (Path(inputs[f"{src}:{s}"]) / "policy.pt").read_bytes() for s in cfg.train.seeds}
 
 
-def provenance(cfg: Config, inputs: dict) -> list[dict]:
+def provenance(cfg: Config, inputs: dict, weights: dict[int, bytes] | None) -> list[dict]:
     """Which weights each training seed's learned rows used: the artifact and the SHA-256."""
-    if not needs_policy(cfg):
-        return []
     src = policy_stage(cfg)
-    out = []
-    for s in cfg.train.seeds:
-        folder = Path(inputs[f"{src}:{s}"])
-        out.append({"train_seed": s, "source": src, "artifact": f"{src}/{folder.name}",
-                    "sha256": hashlib.sha256((folder / "policy.pt").read_bytes()).hexdigest()})
-    return out
+    return [{"train_seed": s, "source": src,
+             "artifact": f"{src}/{Path(inputs[f'{src}:{s}']).name}",
+             "sha256": hashlib.sha256(w).hexdigest()} for s, w in (weights or {}).items()]
 
 
 def needs_policy(cfg: Config) -> bool:
@@ -85,7 +80,8 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     sets = {"main": maps_stage.load(inputs["maps"])}
     for ms in cfg.evaluate.map_sets:
         sets[ms.name] = maps_stage.load(inputs[f"maps:{ms.name}"])
-    tasks = grid(cfg, sets, policies(cfg, inputs), reward_params(cfg), net_params(cfg))
+    weights = policies(cfg, inputs)
+    tasks = grid(cfg, sets, weights, reward_params(cfg), net_params(cfg))
     ev = cfg.evaluate
     executor = make_executor(ev.executor, ev.workers, ev.scheduler)
     results = executor.map(run_task, tasks, progress="evaluate")
@@ -93,7 +89,8 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     decisions = pd.DataFrame([r for _, recs in results for r in recs])
     episodes.to_csv(out / "episodes.csv", index=False)
     decisions.to_csv(out / "decisions.csv", index=False)
-    (out / "policies.json").write_text(json.dumps(provenance(cfg, inputs), indent=1) + "\n")
+    used = provenance(cfg, inputs, weights)
+    (out / "policies.json").write_text(json.dumps(used, indent=1) + "\n")
     failed = int(episodes["failed"].sum())
     print(f"evaluate: {len(episodes)} episodes, {len(decisions)} decisions, {failed} failed",
           file=sys.stderr)

@@ -10,8 +10,9 @@ SHA-256 of each file).
 With `evaluate.policies=shipped` the evaluation and the figures read this stage instead of
 select and train. The stage checks the bundle's files against bundle.json and the config its
 policy was trained with against the running config (a mismatch names the first key that
-differs; a key added to the schema since, at its default, matches), then writes policy.pt, train_log.csv, heldout.json and selection.csv: the file names
-the evaluation and the figures read from select and train. Its key covers the bundle's bytes.
+differs; a key added to the schema since, at its default, matches), then writes policy.pt,
+train_log.csv, heldout.json and selection.csv: the file names the evaluation and the figures
+read from select and train. Its key covers the bundle's bytes.
 """
 
 import gzip
@@ -77,8 +78,8 @@ def ship(cfg: Config, pipe: Pipeline, log=print) -> list[Path]:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        log(f"ship: seed {s} -> {os.path.relpath(dst, pipe.root)} (select {manifests['select']['key']}, "
-            f"{evidence.get('selected')})")
+        log(f"ship: seed {s} -> {os.path.relpath(dst, pipe.root)} "
+            f"(select {manifests['select']['key']}, {evidence.get('selected')})")
         out.append(dst)
     return out
 

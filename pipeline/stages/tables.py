@@ -6,7 +6,8 @@ policy improves on each baseline), paired.csv (every pair of methods of a cell: 
 difference of each metric over the episodes both ran, its interval and the probability of
 improvement), metrics.json (the contract's flat metrics of the base cell),
 and copies of episodes.csv, decisions.csv and policies.json (which weights the learned rows
-used: the select or shipped artifact of each training seed and the SHA-256 of its policy). Published to results/<config>/.
+used: the select or shipped artifact of each training seed and the SHA-256 of its policy).
+Published to results/<config>/.
 """
 
 import json
