@@ -295,6 +295,11 @@ class DQNConfig:
     eps_fraction: float = spec(0.3, gt=0.0, le=1.0)
     # Share of exploratory decisions that take the nearest exploration frontier (0 = uniform).
     explore_guide: float = spec(0.0, ge=0.0, le=1.0)
+    # Ours (DQN from demonstrations' large-margin loss, 0 = off): the weight of
+    # max_a [Q(a) + margin (a != a_E)] - Q(a_E) beside the TD loss, a_E the nearest exploration
+    # frontier of every stored state; `margin` in the learner's scaled reward units.
+    margin_weight: float = spec(0.0, ge=0.0)
+    margin: float = spec(0.1, ge=0.0)
     double: bool = True
     # Ours: the learner's reward scale (logged returns are unscaled); 0.1 failed more often.
     reward_scale: float = spec(0.02, gt=0.0)

@@ -380,3 +380,70 @@ def test_training_killed_mid_run_resumes_to_the_same_weights(tmp_path):
     b = torch.load(next(killed.glob("results/train/*/policy.pt")), weights_only=True)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert not list(killed.glob("results/train/.work-*")), "the work folder is cleaned up"
+
+
+def test_large_margin_loss_equals_its_definition_per_graph():
+    from pipeline.agents.gcn_dqn import (batch_graphs, frontier_offsets, large_margin_loss,
+                                         masked_frontier_q)
+    rng = np.random.default_rng(11)
+    graphs = [_graph(2, 4, rng, mask=[True, False, True, True]), _graph(1, 3, rng),
+              _graph(0, 5, rng, mask=[False, True, True, True, False])]
+    expert = torch.tensor([2, 0, 3])
+    b = batch_graphs(graphs)
+    q = QNetwork(NET)(b).detach()
+    qf, gid = masked_frontier_q(q, b)
+    got = large_margin_loss(qf, gid, frontier_offsets(gid, 3), expert, 0.3)
+    for i, g in enumerate(graphs):   # a loop over each graph's own Q values
+        vals = q[b.ptr[i]:b.ptr[i + 1]][g.frontier_mask].numpy()
+        allowed = g.action_mask.numpy()
+        e = int(expert[i])
+        best = max(vals[a] + (0.0 if a == e else 0.3) for a in range(len(vals)) if allowed[a])
+        assert float(got[i]) == pytest.approx(best - vals[e], abs=1e-6)
+    assert (got >= 0).all()
+
+
+def test_margin_loss_alone_teaches_the_guide_and_n_step_keeps_the_guide():
+    """All rewards 0: only the large-margin term moves the greedy choice, toward the guide (the
+    frontier with the small trace); with margin_weight 0 nothing pulls it there."""
+    from pipeline.agents.gcn_dqn import NStep
+
+    def greedy_hits(weight):
+        agent = DQN(NET, _params(lr=3e-3, gamma=0.0, batch_size=32, margin_weight=weight,
+                                 margin=0.5), seed=0)
+        rng = np.random.default_rng(4)
+        batch = []
+        for _ in range(300):
+            F = int(rng.integers(2, 6))
+            good = int(rng.integers(F))
+            batch.append(Transition(_graph(int(rng.integers(0, 4)), F, rng, good=good),
+                                    int(rng.integers(F)), 0.0, None, True, 0.0, guide=good))
+            if len(batch) >= 32:
+                agent.update([batch[i] for i in rng.integers(0, len(batch), 32)])
+        hits = 0
+        for _ in range(100):
+            F = int(rng.integers(2, 6))
+            good = int(rng.integers(F))
+            hits += agent.greedy(_graph(int(rng.integers(0, 4)), F, rng, good=good)) == good
+        return hits
+    assert greedy_hits(1.0) >= 90 and greedy_hits(0.0) < 60
+    ns = NStep(2)
+    rng = np.random.default_rng(0)
+    g = _graph(1, 2, rng)
+    assert ns.push(0, Transition(g, 0, 1.0, g, False, 0.5, guide=1)) == []
+    merged = ns.push(0, Transition(g, 1, 1.0, g, False, 0.5, guide=0))
+    assert [t.guide for t in merged] == [1]
+
+
+def test_nearest_in_graph_is_the_nearest_frontier_policy(paper_cfg, paper_world):
+    """The demonstrator read from the graph alone chooses what `NearestFrontier` chooses from
+    the observation, at every decision of an episode (the same frontiers, mask and pose)."""
+    from pipeline.agents.baselines import NearestFrontier, nearest_in_graph
+    from pipeline.sim.episode import TeamEnv
+    from pipeline.agents.training import reward_params
+    from pipeline.sim.rollout import run_episode
+    policy, seen = NearestFrontier(), []
+    run_episode(TeamEnv(paper_world, paper_cfg.sim), policy, seed=3, rp=reward_params(paper_cfg),
+                on_decision=lambda env, obs, a, k: seen.append(
+                    (nearest_in_graph(obs.graph), a, obs.frontiers.kind.tolist())))
+    assert len(seen) > 20 and all(g == a for g, a, _ in seen)
+    assert any(2 in kinds or 1 in kinds for _, _, kinds in seen)   # not only exploration ones

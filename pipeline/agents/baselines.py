@@ -35,6 +35,16 @@ def preferred_exploration(frontiers, score: np.ndarray) -> int:
     return int(np.argmin(np.where(ok, score, np.inf)))
 
 
+def nearest_in_graph(graph) -> int:
+    """`NearestFrontier`'s choice read from an exploration graph alone (its frontier vertices'
+    distance feature, kinds and action mask): the demonstrator the learner's margin loss uses."""
+    fr = graph.frontier_mask
+    ok = graph.action_mask & (graph.frontier_kind == EXPLORATION)
+    if not ok.any():
+        ok = graph.action_mask
+    return int(np.argmin(np.where(ok, graph.x[fr, 0], np.inf)))
+
+
 def nearest_exploration(frontiers, xy: np.ndarray) -> int:
     """Index of the nearest allowed exploration frontier (Euclidean, from `xy`)."""
     return preferred_exploration(frontiers, np.linalg.norm(frontiers.xy - xy[:2], axis=1))

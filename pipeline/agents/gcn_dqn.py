@@ -154,6 +154,18 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_online: to
     return reward + gamma * (1.0 - terminated) * value
 
 
+def large_margin_loss(qf: torch.Tensor, gid: torch.Tensor, first: torch.Tensor,
+                      expert: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQN-from-demonstrations' supervised term, per graph: max_a [Q(a) + margin * (a != a_E)]
+    - Q(a_E), a_E the demonstrator's action (frontier index within its graph). `qf` and `gid` are
+    `masked_frontier_q`'s output (forbidden frontiers at -inf), `first` each graph's first row."""
+    rows = first + expert
+    bonus = torch.full_like(qf, margin)
+    bonus[rows] = 0.0
+    best = scatter(qf + bonus, gid, dim=0, dim_size=len(first), reduce="max")
+    return best - qf[rows]
+
+
 @torch.no_grad()
 def epsilon_greedy(q: nn.Module, state: Data, eps: float, rng: np.random.Generator,
                    explore_guide: float = 0.0, guide: int | None = None) -> int:
@@ -233,6 +245,7 @@ class Transition:
     next_state: Data | None   # None only when terminated
     terminated: bool
     gamma: float              # discount over the transition
+    guide: int = -1           # the demonstrator's action in `state` (margin loss); -1: none
 
 
 class NStep:
@@ -252,7 +265,7 @@ class NStep:
             discount *= t.gamma
         last = items[-1]
         return Transition(items[0].state, items[0].action, reward, last.next_state,
-                          last.terminated, discount)
+                          last.terminated, discount, items[0].guide)
 
     def push(self, robot: int, t: Transition) -> list[Transition]:
         q = self.pending.setdefault(robot, [])
@@ -320,6 +333,8 @@ class DQNParams:
     explore_guide: float = 0.0      # share of exploratory decisions that follow the guide
     n_step: int = 1                 # decisions per stored transition (multi-step targets)
     discount: str = "decision"      # gamma per "decision" or per simulation "step"
+    margin_weight: float = 0.0      # weight of the large-margin loss on the guide's actions
+    margin: float = 0.1             # its margin, in the learner's (scaled) reward units
 
 
 class DQN:
@@ -369,8 +384,15 @@ class DQN:
                 target[idx] = td_targets(reward[idx], term[idx], self.q(nxt), nxt,
                                          self.target(nxt), gamma[idx], self.p.double)
         qf, gid = masked_frontier_q(self.q(states), states)
-        q_taken = qf[frontier_offsets(gid, len(batch)) + action]
-        loss = F.smooth_l1_loss(q_taken, target)
+        first = frontier_offsets(gid, len(batch))
+        loss = F.smooth_l1_loss(qf[first + action], target)
+        if self.p.margin_weight > 0:
+            expert = torch.tensor([t.guide for t in batch])
+            shown = expert >= 0
+            if shown.any():
+                per_graph = large_margin_loss(qf, gid, first, expert.clamp(min=0),
+                                              self.p.margin)
+                loss = loss + self.p.margin_weight * per_graph[shown].mean()
         self.opt.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(self.q.parameters(), self.p.max_grad_norm)

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from scipy.stats import bootstrap
 
-from pipeline.agents.baselines import NearestFrontier, RandomFrontier
+from pipeline.agents.baselines import NearestFrontier, RandomFrontier, nearest_in_graph
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, QNetwork, ReplayBuffer,
                                      Transition, epsilon_greedy, greedy_actions, prepare)
 from pipeline.config import Config, params_from
@@ -182,8 +182,9 @@ class Trainer:
                 return hit[1]
             for tr in res.transitions:
                 nxt = None if tr.next_state is None else view(tr.next_state)
+                guide = nearest_in_graph(tr.state) if self.p.margin_weight > 0 else -1
                 one = Transition(view(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
-                                 tr.terminated, transition_discount(self.p, tr.steps))
+                                 tr.terminated, transition_discount(self.p, tr.steps), guide)
                 for t in nstep.push(tr.robot, one):
                     self.buffer.add(t)
             for t in nstep.flush():        # truncated episodes leave tails behind
