@@ -89,6 +89,10 @@ def test_an_edited_or_missing_shipped_policy_is_named(shipped_root, tmp_path):
 def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypatch):
     plain, paper = load_config("paper_plain"), load_config("paper")
     assert plain.train.dqn.explore_guide == 0.0 and paper.train.dqn.explore_guide == 1.0
+    guided = load_config("paper_guided")
+    assert (paper.train.dqn.margin_weight, guided.train.dqn.margin_weight,
+            plain.train.dqn.margin_weight) == (0.1, 0.0, 0.0)
+    assert guided.train.dqn.explore_guide == 1.0 and guided.train.decisions == 20000
     assert (plain.train.decisions, paper.train.decisions) == (40000, 20000)
     assert plain.sim == paper.sim and plain.evaluate.seeds == paper.evaluate.seeds
     assert plain.evaluate.methods == ["learned"]
@@ -130,3 +134,28 @@ def test_a_key_added_after_shipping_matches_at_its_default():
     # a key the running schema no longer has is a difference
     assert _first_difference({"train": {"lr": 1.0, "old": 3}}, {"train": {"lr": 1.0}},
                              default) == ("train.old", 3, "(absent)")
+
+
+def test_every_committed_bundle_serves_the_config_of_its_name():
+    """What `make shipped` and the ablation read: each config with a folder under
+    results/reference/policies/ has a bundle for every training seed, whose files match its
+    bundle.json and whose training config is the one that name now loads."""
+    from pathlib import Path
+
+    from pipeline.cache import stage_config
+    from pipeline.config import Config, with_seed
+    from pipeline.stages import select as select_stage
+    from pipeline.stages.shipped import _first_difference, _sha
+    root = Path(__file__).resolve().parents[1]
+    names = sorted(p.name for p in (root / "results/reference/policies").iterdir())
+    assert {"paper", "paper_guided", "paper_plain"} <= set(names)
+    default = stage_config(select_stage.STAGE, Config())
+    for name in names:
+        cfg = load_config(name)
+        for s in cfg.train.seeds:
+            d = bundle_dir(cfg, s, root)
+            bundle = json.loads((d / BUNDLE).read_text())
+            assert bundle["seed"] == s and bundle["config_name"] == name
+            assert {f: _sha(d / f) for f in FILES} == bundle["files"], d
+            now = stage_config(select_stage.STAGE, with_seed(cfg, s))
+            assert _first_difference(bundle["config"], now, default) is None, (d, name)

@@ -21,6 +21,9 @@ train:
     # every exploratory decision takes the nearest exploration frontier (docs/training.md,
     # "Guided exploration"); paper_plain.yaml is the paper's uniform exploration
     explore_guide: 1.0
+    # the large-margin loss of DQN from demonstrations on the nearest frontier's action, beside
+    # the TD loss (docs/training.md, "The large-margin loss"); paper_guided.yaml is without it
+    margin_weight: 0.1
 evaluate:
   # two episode seeds per map in the base cell (the paired claims); the sweeps run one, and the
   # first training seed's policy except on the other map sizes (generalisation, every seed)

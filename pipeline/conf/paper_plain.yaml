@@ -1,10 +1,12 @@
 # The paper's plain GCN-DQN, kept as a named variant for the ablation: the paper config with
-# uniform exploratory actions (no guide) and the 40 000-decision budget it was measured with.
+# uniform exploratory actions (no guide, no large-margin loss) and the 40 000-decision budget it
+# was measured with.
 base: paper
 train:
   decisions: 40000
   dqn:
     explore_guide: 0.0
+    margin_weight: 0.0
 evaluate:
   # the ablation pairs these learned rows with the paper config's episodes (same maps and
   # episode seeds), so the baselines and sweeps are not run again

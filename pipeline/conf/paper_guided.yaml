@@ -1,0 +1,13 @@
+# The guided GCN-DQN without the large-margin loss, kept as a named variant for the ablation: the
+# paper config's learner with every exploratory decision taking the nearest exploration frontier
+# and nothing else pulling the greedy policy toward it (docs/training.md).
+base: paper
+train:
+  dqn:
+    margin_weight: 0.0
+evaluate:
+  # the ablation pairs these learned rows with the paper config's episodes (same maps and
+  # episode seeds), so the baselines and sweeps are not run again
+  methods: [learned]
+  sweeps: []
+  map_sets: []
