@@ -447,3 +447,41 @@ def test_nearest_in_graph_is_the_nearest_frontier_policy(paper_cfg, paper_world)
                     (nearest_in_graph(obs.graph), a, obs.frontiers.kind.tolist())))
     assert len(seen) > 20 and all(g == a for g, a, _ in seen)
     assert any(2 in kinds or 1 in kinds for _, _, kinds in seen)   # not only exploration ones
+
+
+def test_a_training_episode_the_simulator_cannot_finish_is_logged_not_raised(tmp_path,
+                                                                             monkeypatch):
+    """gtsam may find a system indeterminate mid-episode: that episode's row says why, its
+    transitions are dropped, training goes on; a held-out episode that fails has no return and
+    leaves its pair out; a round in which every episode fails stops training with the error."""
+    from pipeline.agents import training
+    from pipeline.analysis.learning import curve_evidence
+    from pipeline.stages.train import train
+    real = training.run_episode
+
+    def flaky(env, policy, seed, **kw):
+        if seed in (2, 10_100):   # training episode 2; held-out map 1's first episode
+            raise RuntimeError("\nIndeterminate linear system detected while working near\n"
+                               "variable 7061644215716937884 (Symbol: b156).")
+        return real(env, policy, seed=seed, **kw)
+    monkeypatch.setattr(training, "run_episode", flaky)
+    cfg = load_config("smoke", ["train.decisions=160", "train.workers=1"])
+    t = train(cfg, tmp_path / "a", progress=False)
+    bad = [r for r in t.log if r["why"].startswith("error:")]
+    assert [r["episode"] for r in bad] == [2] and bad[0]["decisions"] == 0
+    assert bad[0]["why"] == ("error: RuntimeError: Indeterminate linear system detected while "
+                             "working near variable 7061644215716937884 (Symbol: b156).")
+    assert np.isnan(bad[0]["return_mean"]) and t.decisions >= 160
+    assert t.log[2]["decisions_total"] == t.log[1]["decisions_total"]
+    assert curve_evidence(t.log)["curve"] is not None
+    assert not np.isnan(curve_evidence(t.log)["curve"]["diff"])
+    ev = training.learning_evidence(cfg, training.weights_bytes(t.dqn.q), 0)
+    assert ev["heldout_failed"] == 1 and np.isfinite(ev["heldout_diff_mean"])
+    assert np.isnan(np.array(ev["heldout_greedy"])).sum() == 1
+
+    def broken(env, policy, seed, **kw):
+        raise TypeError("a bug, not an episode")
+    monkeypatch.setattr(training, "run_episode", broken)
+    with pytest.raises(RuntimeError, match="every episode of the round from episode 0 failed; "
+                                           "the first: error: TypeError: a bug"):
+        train(cfg, tmp_path / "b", progress=False)

@@ -338,7 +338,8 @@ class DQNParams:
 
 
 class DQN:
-    """Online and target Q-networks, Adam, Huber loss, gradient-norm clipping."""
+    """Online and target Q-networks, Adam, Huber loss, gradient-norm clipping; with
+    `margin_weight` > 0, DQN from demonstrations' large-margin term on the stored guide actions."""
 
     def __init__(self, net: NetParams, p: DQNParams, seed: int):
         torch.manual_seed(seed)

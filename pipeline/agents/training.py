@@ -123,6 +123,22 @@ class EpisodeData:
     summary: dict       # the log row's episode fields
 
 
+def episode_error(err: Exception) -> str:
+    """One line naming an episode's failure: 'error: <type>: <message>' (gtsam's messages span
+    several lines)."""
+    return f"error: {type(err).__name__}: {' '.join(str(err).split())}"
+
+
+def failed_summary(err: Exception, n_robots: int) -> dict:
+    """The log row of a training episode the simulator could not finish (e.g. gtsam's
+    IndeterminateSystemException): no decisions, no returns, why it failed. Its transitions are
+    dropped: they are cut where the simulator stopped, not by a terminal or the step limit."""
+    nan = float("nan")
+    return {"steps": 0, "decisions": 0, "return_mean": nan,
+            **{f"return_{r}": nan for r in range(n_robots)}, "eta": nan, "sigma": nan,
+            "rmse_pose": nan, "distance": nan, "why": episode_error(err)}
+
+
 def collect_episode(task: ActorTask) -> EpisodeData:
     """One training episode of an epsilon-greedy actor with the published weights."""
     torch.set_num_threads(1)
@@ -131,8 +147,11 @@ def collect_episode(task: ActorTask) -> EpisodeData:
     policy = EpsilonGreedy(load_q(net_params(cfg), task.weights), task.epsilon,
                            cfg.train.dqn.explore_guide, rng)
     transitions: list = []
-    s = run_episode(TeamEnv(training_world(cfg, e), cfg.sim), policy, seed=e,
-                    rp=reward_params(cfg), on_transition=transitions.append)
+    try:
+        s = run_episode(TeamEnv(training_world(cfg, e), cfg.sim), policy, seed=e,
+                        rp=reward_params(cfg), on_transition=transitions.append)
+    except Exception as err:  # recorded, never raised: see `failed_summary`
+        return EpisodeData(e, task.epsilon, [], failed_summary(err, cfg.sim.team_size))
     summary = {"steps": s.steps, "decisions": s.decisions,
                "return_mean": float(s.returns.mean()),
                **{f"return_{r}": float(v) for r, v in enumerate(s.returns)},
@@ -169,7 +188,12 @@ class Trainer:
     def absorb(self, results: list[EpisodeData]) -> None:
         """The round's transitions into the replay buffer, in episode order (n-step targets per
         robot; each graph prepared once: a decision's graph is the next state of the robot's
-        previous transition and the state of its next one)."""
+        previous transition and the state of its next one). A failed episode adds its log row
+        only; a round in which every episode failed is a fault of the code, not of an episode,
+        and stops training with the first error."""
+        if results and all(r.summary["why"].startswith("error:") for r in results):
+            raise RuntimeError(f"every episode of the round from episode {results[0].episode} "
+                               f"failed; the first: {results[0].summary['why']}")
         for res in results:
             if res.episode != self.episode:
                 raise RuntimeError(f"episode {res.episode} arrived where {self.episode} was due")
@@ -268,14 +292,18 @@ class HeldoutTask:
 
 
 def heldout_episode(task: HeldoutTask) -> float:
-    """Mean return over the robots of one episode (an executor task)."""
+    """Mean return over the robots of one episode (an executor task); NaN when the simulator
+    failed (the comparisons below leave such an episode's pair out)."""
     torch.set_num_threads(1)
     cfg = task.cfg
     policy = RandomFrontier(seed=task.random_seed) if task.weights is None else \
         GreedyPolicy(load_q(net_params(cfg), task.weights))
     env = TeamEnv(training_world(cfg, task.map_index, task.base_seed), cfg.sim)
-    return float(run_episode(env, policy, seed=task.episode_seed,
-                             rp=reward_params(cfg)).returns.mean())
+    try:
+        return float(run_episode(env, policy, seed=task.episode_seed,
+                                 rp=reward_params(cfg)).returns.mean())
+    except Exception:   # an episode the simulator could not finish: no return (NaN)
+        return float("nan")
 
 
 def heldout_returns(cfg: Config, weights: bytes | None, n_maps: int, n_seeds: int = 1,
@@ -297,7 +325,10 @@ def learning_evidence(cfg: Config, weights: bytes, seed: int, executor=None) -> 
     n, seeds = cfg.train.heldout_maps, cfg.train.heldout_seeds
     greedy = heldout_returns(cfg, weights, n, seeds, executor=executor)
     rand = heldout_returns(cfg, None, n, seeds, random_seed=seed, executor=executor)
-    diff = (greedy - rand).mean(axis=1)
+    pairs = greedy - rand                     # NaN where either episode failed
+    kept = ~np.isnan(pairs).all(axis=1)
+    diff = np.nanmean(pairs[kept], axis=1)
+    n = len(diff)
     lo = hi = float(diff.mean())
     if n >= 2 and np.ptp(diff) > 0:
         ci = bootstrap((diff,), np.mean, confidence_level=0.95, n_resamples=10_000,
@@ -305,7 +336,9 @@ def learning_evidence(cfg: Config, weights: bytes, seed: int, executor=None) -> 
         lo, hi = float(ci.low), float(ci.high)
     return {
         "heldout_maps": n, "heldout_seeds": seeds,
-        "heldout_greedy_mean": float(greedy.mean()), "heldout_random_mean": float(rand.mean()),
+        "heldout_failed": int(np.isnan(pairs).sum()),
+        "heldout_greedy_mean": float(np.nanmean(greedy)),
+        "heldout_random_mean": float(np.nanmean(rand)),
         "heldout_diff_mean": float(diff.mean()), "heldout_diff_ci95": [lo, hi],
         "heldout_greedy": greedy.tolist(), "heldout_random": rand.tolist(),
     }

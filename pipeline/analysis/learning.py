@@ -32,5 +32,6 @@ def curve_evidence(log: list[dict]) -> dict:
     """{episodes, decisions, curve}: the size of a training log (rows of `train_log.csv`) and the
     `window_gain` of its mean returns (None below two episodes)."""
     returns = np.array([row["return_mean"] for row in log], float)
+    returns = returns[~np.isnan(returns)]     # episodes the simulator could not finish
     return {"episodes": len(log), "decisions": int(log[-1]["decisions_total"]) if log else 0,
             "curve": window_gain(returns) if len(returns) >= 2 else None}

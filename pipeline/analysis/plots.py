@@ -87,6 +87,7 @@ def learning_curve(log, smooth: int, gain: dict | None = None):
         several = len(groups) > 1
         curves = []
         for i, (seed, g) in enumerate(groups):
+            g = g[g["return_mean"].notna()]   # episodes the simulator could not finish
             x = g["decisions_total"].to_numpy()
             y = g["return_mean"].to_numpy()
             ax.plot(x, y, color="0.75", lw=0.5)

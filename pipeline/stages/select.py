@@ -46,7 +46,9 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
                                 cfg.select.validation_seeds,
                                 base_seed=cfg.select.validation_base_seed, seed_offset=20_000,
                                 executor=executor)
-            rows.append({"candidate": name, "validation_return": float(r.mean())})
+            # a failed episode (NaN) is left out of its candidate's mean and counted
+            rows.append({"candidate": name, "validation_return": float(np.nanmean(r)),
+                         "validation_failed": int(np.isnan(r).sum())})
         table = pd.DataFrame(rows)
         table.to_csv(out / "selection.csv", index=False)
         best = table.iloc[int(np.argmax(table["validation_return"].to_numpy()))]
