@@ -93,7 +93,7 @@ def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypat
     assert (paper.train.dqn.margin_weight, guided.train.dqn.margin_weight,
             plain.train.dqn.margin_weight) == (0.1, 0.0, 0.0)
     assert guided.train.dqn.explore_guide == 1.0 and guided.train.decisions == 20000
-    assert (plain.train.decisions, paper.train.decisions) == (40000, 20000)
+    assert (plain.train.decisions, paper.train.decisions) == (40000, 40000)
     assert plain.sim == paper.sim and plain.evaluate.seeds == paper.evaluate.seeds
     assert plain.evaluate.methods == ["learned"]
     (tmp_path / "a.yaml").write_text("base: b\nmaps: {count: 4}\n")

@@ -11,9 +11,9 @@ maps:
 train:
   # three training seeds, each its own cached policy; the evaluation runs all three
   seeds: [0, 1, 2]
-  # 20 000 decisions (~500 episodes) per seed: the guided learner's held-out return is measured
-  # there (docs/training.md); the plain variant (paper_plain.yaml) keeps 40 000.
-  decisions: 20000
+  # 40 000 decisions (~600 episodes) per seed: with the large-margin loss, seed 0's pose RMSE fell
+  # from 0.406 m at 20 000 to 0.360 m (docs/training.md, "The large-margin loss")
+  decisions: 40000
   heldout_maps: 20
   threads: 1
   checkpoint_every: 100

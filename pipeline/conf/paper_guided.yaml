@@ -3,6 +3,8 @@
 # and nothing else pulling the greedy policy toward it (docs/training.md).
 base: paper
 train:
+  # the budget its shipped policies were trained with
+  decisions: 20000
   dqn:
     margin_weight: 0.0
 evaluate:
