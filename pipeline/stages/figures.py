@@ -94,16 +94,20 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
         base_ids = episodes[(episodes["team_size"] == cfg.sim.team_size) &
                             (episodes["comm"].isin(["perfect", "none"])) &
                             (episodes["map_set"] == "main")]["episode_id"]
-        # Fig. 5 from the learned policy's revisits; if it made none, from any method's
-        pick = pick_revisit(decisions[decisions["episode_id"].isin(learned["episode_id"])]) or \
+        # Fig. 5 from the learned policy's revisits, any training seed's (a policy that
+        # revisits rarely may not in the first seed's episodes); if it made none, any method's
+        every_seed = episodes[in_base & (episodes["method"] == "learned")]["episode_id"]
+        pick = pick_revisit(decisions[decisions["episode_id"].isin(every_seed)]) or \
             pick_revisit(decisions[decisions["episode_id"].isin(base_ids)])
         if pick is None:
             raise RuntimeError("no revisiting decision in the evaluation: Fig. 5 has nothing "
                                "to show")
         eid, a, b = pick
         snaps = replay(tasks[eid], {a, b})
-        _save(plots.revisit_before_after(snaps[a], snaps[b], eid.split("|")[0]), out,
-              "fig5_revisit", dpi)
+        who = eid.split("|")[0]
+        if trained and who == "learned" and len(cfg.train.seeds) > 1:
+            who += f", training seed {eid.rsplit('|t', 1)[1]}"
+        _save(plots.revisit_before_after(snaps[a], snaps[b], who), out, "fig5_revisit", dpi)
         bd = decisions[decisions["episode_id"].isin(base_ids)]
         _save(plots.metric_vs_distance(bd, "rmse_pose", "pose RMSE (m)",
                                        cfg.figures.distance_bin), out, "rmse_vs_distance", dpi)
