@@ -138,24 +138,19 @@ def test_a_key_added_after_shipping_matches_at_its_default():
 
 def test_every_committed_bundle_serves_the_config_of_its_name():
     """What `make shipped` and the ablation read: each config with a folder under
-    results/reference/policies/ has a bundle for every training seed, whose files match its
-    bundle.json and whose training config is the one that name now loads."""
+    results/reference/policies/ has a bundle for every training seed, intact and trained with
+    the config that name now loads (the shipped stage's own check)."""
     from pathlib import Path
 
-    from pipeline.cache import stage_config
-    from pipeline.config import Config, with_seed
-    from pipeline.stages import select as select_stage
-    from pipeline.stages.shipped import _first_difference, _sha
+    from pipeline.config import with_seed
+    from pipeline.stages.shipped import check_bundle
     root = Path(__file__).resolve().parents[1]
     names = sorted(p.name for p in (root / "results/reference/policies").iterdir())
     assert {"paper", "paper_guided", "paper_plain"} <= set(names)
-    default = stage_config(select_stage.STAGE, Config())
     for name in names:
         cfg = load_config(name)
         for s in cfg.train.seeds:
             d = bundle_dir(cfg, s, root)
             bundle = json.loads((d / BUNDLE).read_text())
             assert bundle["seed"] == s and bundle["config_name"] == name
-            assert {f: _sha(d / f) for f in FILES} == bundle["files"], d
-            now = stage_config(select_stage.STAGE, with_seed(cfg, s))
-            assert _first_difference(bundle["config"], now, default) is None, (d, name)
+            check_bundle(with_seed(cfg, s), d)

@@ -26,28 +26,26 @@ class RandomFrontier:
         return int(allowed[self.rng.integers(len(allowed))])
 
 
-def preferred_exploration(frontiers, score: np.ndarray) -> int:
+def preferred_exploration(allowed: np.ndarray, kind: np.ndarray, score: np.ndarray) -> int:
     """The allowed frontier of lowest `score`, exploration frontiers first: the allowed frontier
-    of any type when no exploration frontier is allowed."""
-    ok = frontiers.allowed & (frontiers.kind == EXPLORATION)
+    of any type when no exploration frontier is allowed (`allowed`, `kind`: per frontier)."""
+    ok = allowed & (kind == EXPLORATION)
     if not ok.any():
-        ok = frontiers.allowed
+        ok = allowed
     return int(np.argmin(np.where(ok, score, np.inf)))
 
 
 def nearest_in_graph(graph) -> int:
     """`NearestFrontier`'s choice read from an exploration graph alone (its frontier vertices'
     distance feature, kinds and action mask): the demonstrator the learner's margin loss uses."""
-    fr = graph.frontier_mask
-    ok = graph.action_mask & (graph.frontier_kind == EXPLORATION)
-    if not ok.any():
-        ok = graph.action_mask
-    return int(np.argmin(np.where(ok, graph.x[fr, 0], np.inf)))
+    return preferred_exploration(graph.action_mask, graph.frontier_kind,
+                                 graph.x[graph.frontier_mask, 0])
 
 
 def nearest_exploration(frontiers, xy: np.ndarray) -> int:
     """Index of the nearest allowed exploration frontier (Euclidean, from `xy`)."""
-    return preferred_exploration(frontiers, np.linalg.norm(frontiers.xy - xy[:2], axis=1))
+    return preferred_exploration(frontiers.allowed, frontiers.kind,
+                                 np.linalg.norm(frontiers.xy - xy[:2], axis=1))
 
 
 class NearestFrontier:
@@ -80,4 +78,4 @@ class CostUtility:
         fr = obs.frontiers
         d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
         score = self.w_d * d + self.w_t * task_penalty(fr.xy, obs.teammate_goals, self.radius)
-        return preferred_exploration(fr, score)
+        return preferred_exploration(fr.allowed, fr.kind, score)

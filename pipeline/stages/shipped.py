@@ -116,11 +116,12 @@ def _first_difference(shipped, now, default, prefix: str = "") -> tuple[str, obj
                                         "(absent)" if now is MISSING else now)
 
 
-def run(cfg: Config, inputs: dict, out: Path) -> None:
-    where = Path(inputs[BUNDLE]).parent
-    bundle = json.loads(Path(inputs[BUNDLE]).read_text())
+def check_bundle(cfg: Config, where: Path) -> None:
+    """That the bundle in `where` is intact (its files match bundle.json) and was trained with
+    the config `cfg` (one seed); a CacheError or ConfigError naming what differs otherwise."""
+    bundle = json.loads((where / BUNDLE).read_text())
     for f in FILES:
-        if _sha(inputs[f]) != bundle["files"].get(f):
+        if _sha(where / f) != bundle["files"].get(f):
             raise CacheError(f"{where / f}: differs from {BUNDLE} (edited or cut short); ship "
                              f"it again with `python -m pipeline ship --config {cfg.name}`")
     diff = _first_difference(bundle["config"], stage_config(select_stage.STAGE, cfg),
@@ -130,6 +131,10 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
         raise ConfigError(f"evaluate.policies=shipped: the policy in {where} was trained with "
                           f"{key} = {shipped}, this config has {now}; drop "
                           f"evaluate.policies=shipped to train one for this config")
+
+
+def run(cfg: Config, inputs: dict, out: Path) -> None:
+    check_bundle(cfg, Path(inputs[BUNDLE]).parent)
     for f in ("policy.pt", "heldout.json", "selection.csv", BUNDLE):
         shutil.copyfile(inputs[f], out / f)
     with gzip.open(inputs["train_log.csv.gz"], "rb") as gz, open(out / "train_log.csv", "wb") as f:
