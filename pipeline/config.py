@@ -300,6 +300,10 @@ class DQNConfig:
     # frontier of every stored state; `margin` in the learner's scaled reward units.
     margin_weight: float = spec(0.0, ge=0.0)
     margin: float = spec(0.1, ge=0.0)
+    # Whose choices the guided exploration and the margin loss follow: "nearest" frontier, or
+    # "nearest_revisit" (nearest, but revisiting a landmark while the robot is uncertain, with
+    # planners.nearest_revisit's threshold).
+    demonstrator: str = spec("nearest", choices=("nearest", "nearest_revisit"))
     double: bool = True
     # Ours: the learner's reward scale (logged returns are unscaled); 0.1 failed more often.
     reward_scale: float = spec(0.02, gt=0.0)
@@ -369,8 +373,17 @@ class EMConfig:
 
 
 @dataclass
+class NearestRevisitConfig:
+    # Ours: revisit the nearest known landmark while the robot's pose covariance trace exceeds
+    # this (m^2 + rad^2); 0.6 had the lowest pose RMSE of 0.3-1.0 on the 20 maps at some
+    # success and return (docs/training.md, "The revisiting demonstrator").
+    trace: float = spec(0.6, gt=0.0)
+
+
+@dataclass
 class PlannersConfig:
     cost_utility: CostUtilityConfig = field(default_factory=CostUtilityConfig)
+    nearest_revisit: NearestRevisitConfig = field(default_factory=NearestRevisitConfig)
     em: EMConfig = field(default_factory=EMConfig)
 
 

@@ -17,6 +17,7 @@ POLICIES = {
     "learned_nocomm": ("pipeline.agents.training:GreedyPolicy", None),
     "nearest": ("pipeline.agents.baselines:NearestFrontier", None),
     "random": ("pipeline.agents.baselines:RandomFrontier", None),
+    "nearest_revisit": ("pipeline.agents.baselines:NearestRevisit", "nearest_revisit"),
     "cost_utility": ("pipeline.agents.baselines:CostUtility", "cost_utility"),
     "em": ("pipeline.agents.em:EMPlanner", "em"),
 }

@@ -8,7 +8,7 @@ method's choices on a given (map, seed) are reproducible and independent of what
 
 import numpy as np
 
-from pipeline.mapping.frontiers import EXPLORATION
+from pipeline.mapping.frontiers import EXPLORATION, REVISIT
 
 
 class RandomFrontier:
@@ -42,6 +42,32 @@ def nearest_in_graph(graph) -> int:
                                  graph.x[graph.frontier_mask, 0])
 
 
+def revisit_when_uncertain(allowed: np.ndarray, kind: np.ndarray, distance: np.ndarray,
+                           current_trace: float, trace: float) -> int:
+    """The nearest allowed revisiting frontier when the robot's pose covariance trace exceeds
+    `trace` and one is allowed; `preferred_exploration` by `distance` otherwise."""
+    revisit = allowed & (kind == REVISIT)
+    if current_trace > trace and revisit.any():
+        return int(np.argmin(np.where(revisit, distance, np.inf)))
+    return preferred_exploration(allowed, kind, distance)
+
+
+DEMONSTRATORS = ("nearest", "nearest_revisit")
+
+
+def demonstration(graph, demonstrator: str, trace: float) -> int:
+    """The demonstrator's choice read from an exploration graph alone (frontier distances,
+    kinds, the action mask and the current pose's covariance trace): "nearest" is
+    `NearestFrontier`, "nearest_revisit" `NearestRevisit` with threshold `trace`."""
+    if demonstrator == "nearest":
+        return nearest_in_graph(graph)
+    if demonstrator == "nearest_revisit":
+        return revisit_when_uncertain(graph.action_mask, graph.frontier_kind,
+                                      graph.x[graph.frontier_mask, 0], float(graph.x[0, 1]),
+                                      trace)
+    raise ValueError(f"demonstrator must be one of {DEMONSTRATORS}, got {demonstrator!r}")
+
+
 def nearest_exploration(frontiers, xy: np.ndarray) -> int:
     """Index of the nearest allowed exploration frontier (Euclidean, from `xy`)."""
     return preferred_exploration(frontiers.allowed, frontiers.kind,
@@ -55,6 +81,21 @@ class NearestFrontier:
 
     def choose(self, obs) -> int:
         return nearest_exploration(obs.frontiers, obs.pose)
+
+
+class NearestRevisit:
+    """Nearest frontier that closes loops when lost: the nearest allowed revisiting frontier
+    (a spot that observes a known landmark again) while the trace of the robot's pose covariance
+    exceeds `trace` (m^2 + rad^2, the exploration graph's current-pose feature), the nearest
+    exploration frontier otherwise. A demonstrator for the learner (train.dqn.demonstrator) and
+    a baseline of its own."""
+    name = "nearest_revisit"
+
+    def __init__(self, trace: float = 0.6):
+        self.trace = trace
+
+    def choose(self, obs) -> int:
+        return demonstration(obs.graph, self.name, self.trace)
 
 
 def task_penalty(xy: np.ndarray, teammate_goals: np.ndarray, radius: float) -> np.ndarray:

@@ -26,7 +26,8 @@ import numpy as np
 import torch
 from scipy.stats import bootstrap
 
-from pipeline.agents.baselines import NearestFrontier, RandomFrontier, nearest_in_graph
+from pipeline.agents.baselines import (NearestFrontier, NearestRevisit, RandomFrontier,
+                                      demonstration)
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, QNetwork, ReplayBuffer,
                                      Transition, epsilon_greedy, greedy_actions, prepare)
 from pipeline.config import Config, params_from
@@ -48,7 +49,15 @@ def net_params(cfg: Config) -> NetParams:
 def dqn_params(cfg: Config) -> DQNParams:
     d = cfg.train.dqn
     return params_from(DQNParams, d, eps_decay_decisions=int(d.eps_fraction * cfg.train.decisions),
-                       lr_decay_decisions=cfg.train.decisions)
+                       lr_decay_decisions=cfg.train.decisions,
+                       demonstrator_trace=cfg.planners.nearest_revisit.trace)
+
+
+def demonstrator_policy(p: DQNParams):
+    """The planner whose choices guide exploration (`NearestFrontier` or `NearestRevisit`);
+    `baselines.demonstration` reads the same choice from a stored graph."""
+    return NearestFrontier() if p.demonstrator == "nearest" else \
+        NearestRevisit(p.demonstrator_trace)
 
 
 def training_world(cfg: Config, k: int, base_seed: int | None = None):
@@ -79,12 +88,13 @@ class GreedyPolicy:
 
 class EpsilonGreedy:
     """The actor's policy: epsilon-greedy over the allowed frontiers of the Q-network's graph, an
-    exploratory decision following the nearest-frontier guide with probability explore_guide."""
+    exploratory decision following the guide (a planner; nearest frontier unless given) with
+    probability explore_guide."""
 
     def __init__(self, q: torch.nn.Module, epsilon: float, explore_guide: float,
-                 rng: np.random.Generator):
+                 rng: np.random.Generator, guide=None):
         self.q, self.eps, self.explore_guide, self.rng = q, epsilon, explore_guide, rng
-        self.guide = NearestFrontier()
+        self.guide = NearestFrontier() if guide is None else guide
 
     @torch.no_grad()
     def choose(self, obs) -> int:
@@ -145,7 +155,7 @@ def collect_episode(task: ActorTask) -> EpisodeData:
     cfg, e = task.cfg, task.episode
     rng = np.random.default_rng([task.seed, 2, e])
     policy = EpsilonGreedy(load_q(net_params(cfg), task.weights), task.epsilon,
-                           cfg.train.dqn.explore_guide, rng)
+                           cfg.train.dqn.explore_guide, rng, demonstrator_policy(dqn_params(cfg)))
     transitions: list = []
     try:
         s = run_episode(TeamEnv(training_world(cfg, e), cfg.sim), policy, seed=e,
@@ -206,7 +216,8 @@ class Trainer:
                 return hit[1]
             for tr in res.transitions:
                 nxt = None if tr.next_state is None else view(tr.next_state)
-                guide = nearest_in_graph(tr.state) if self.p.margin_weight > 0 else -1
+                guide = demonstration(tr.state, self.p.demonstrator, self.p.demonstrator_trace) \
+                    if self.p.margin_weight > 0 else -1
                 one = Transition(view(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
                                  tr.terminated, transition_discount(self.p, tr.steps), guide)
                 for t in nstep.push(tr.robot, one):
