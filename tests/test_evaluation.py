@@ -111,6 +111,21 @@ def test_nearest_picks_the_nearest(env):
     assert NearestFrontier().choose(obs) == 1   # nearest exploration frontier
 
 
+def test_nearest_revisit_revisits_only_while_uncertain():
+    """The nearest allowed revisiting frontier above the trace threshold, the nearest exploration
+    frontier below it or when no revisit is allowed."""
+    from pipeline.agents.baselines import revisit_when_uncertain
+    kind = np.array([EXPLORATION, REVISIT, EXPLORATION, REVISIT])
+    dist = np.array([3.0, 9.0, 1.0, 6.0])
+    allowed = np.array([True, True, True, True])
+    assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6) == 3
+    assert revisit_when_uncertain(allowed, kind, dist, 0.5, 0.6) == 2
+    allowed[3] = False
+    assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6) == 1
+    allowed[1] = False
+    assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6) == 2
+
+
 def test_cost_utility_avoids_a_teammates_goal(env):
     p = env.knowledge.slam.current[0, :2]
     env.knowledge.comms.latest[0][1].payload.goal[:] = p + [5.0, 0.0]  # teammate 1 heads there

@@ -449,6 +449,55 @@ def test_nearest_in_graph_is_the_nearest_frontier_policy(paper_cfg, paper_world)
     assert any(2 in kinds or 1 in kinds for _, _, kinds in seen)   # not only exploration ones
 
 
+def test_nearest_revisit_read_from_the_graph_follows_the_observation(paper_cfg, paper_world):
+    """`NearestRevisit` (which reads the exploration graph) chooses, at every decision of an
+    episode, what the observation alone gives: the nearest allowed revisiting frontier while the
+    trace of the pose covariance exceeds the threshold, else the nearest exploration frontier;
+    with a low threshold it does revisit."""
+    from pipeline.agents.baselines import NearestRevisit
+    from pipeline.agents.training import reward_params
+    from pipeline.mapping.frontiers import EXPLORATION, REVISIT
+    from pipeline.sim.episode import TeamEnv
+    from pipeline.sim.rollout import run_episode
+    policy, seen = NearestRevisit(trace=0.05), []
+
+    def expected(obs) -> int:
+        fr = obs.frontiers
+        d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
+        revisit = fr.allowed & (fr.kind == REVISIT)
+        if np.trace(obs.pose_cov) > 0.05 and revisit.any():
+            return int(np.argmin(np.where(revisit, d, np.inf)))
+        explore = fr.allowed & (fr.kind == EXPLORATION)
+        ok = explore if explore.any() else fr.allowed
+        return int(np.argmin(np.where(ok, d, np.inf)))
+    run_episode(TeamEnv(paper_world, paper_cfg.sim), policy, seed=3, rp=reward_params(paper_cfg),
+                on_decision=lambda env, obs, a, k: seen.append(
+                    (expected(obs), a, int(obs.frontiers.kind[a]))))
+    assert len(seen) > 20 and all(e == a for e, a, _ in seen)
+    kinds = [k for *_, k in seen]
+    assert kinds.count(REVISIT) >= 3 and kinds.count(EXPLORATION) >= 3
+
+
+def test_the_demonstrator_guides_the_actors_and_labels_the_margin_loss():
+    """train.dqn.demonstrator: the actors' guided exploration follows it and every stored
+    transition's guide is its choice on the stored state (one-step transitions here)."""
+    from pipeline.agents.baselines import NearestRevisit, demonstration
+    from pipeline.agents.training import (ActorTask, Trainer, collect_episode, demonstrator_policy,
+                                          dqn_params)
+    assert isinstance(demonstrator_policy(dqn_params(load_config("paper_revisit"))),
+                      NearestRevisit)
+    cfg = load_config("smoke", ["train.dqn.demonstrator=nearest_revisit",
+                                "planners.nearest_revisit.trace=0.01", "train.dqn.n_step=1",
+                                "train.dqn.margin_weight=0.1", "train.dqn.explore_guide=1.0"])
+    tr = Trainer(cfg, 0)
+    res = collect_episode(ActorTask(cfg, 0, 0, 1.0, tr.published))   # every decision explores
+    want = [demonstration(t.state, "nearest_revisit", 0.01) for t in res.transitions]
+    assert [t.action for t in res.transitions] == want
+    assert any(t.state.frontier_kind[a] == 1 for t, a in zip(res.transitions, want))
+    tr.absorb([res])
+    assert [t.guide for t in tr.buffer.items] == want
+
+
 def test_a_training_episode_the_simulator_cannot_finish_is_logged_not_raised(tmp_path,
                                                                              monkeypatch):
     """gtsam may find a system indeterminate mid-episode: that episode's row says why, its
