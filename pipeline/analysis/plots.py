@@ -62,7 +62,8 @@ def virtual_map_figure(vm, landmarks=None, trajectories=(), current=None, goal=N
     return fig
 
 
-METHOD_ORDER = ("learned", "learned_nocomm", "em", "cost_utility", "nearest", "random")
+METHOD_ORDER = ("learned", "learned_nocomm", "em", "cost_utility", "nearest", "random",
+                "nearest_revisit")
 
 
 def _methods(present) -> list[str]:

@@ -25,6 +25,8 @@ train:
     # the TD loss (docs/training.md, "The large-margin loss"); paper_guided.yaml is without it
     margin_weight: 0.1
 evaluate:
+  # every method, nearest_revisit (the accuracy-minded nearest frontier) included
+  methods: [learned, learned_nocomm, nearest, nearest_revisit, random, cost_utility, em]
   # two episode seeds per map in the base cell (the paired claims); the sweeps run one, and the
   # first training seed's policy except on the other map sizes (generalisation, every seed)
   seeds: 2

@@ -1,8 +1,15 @@
-# The paper config with the revisiting demonstrator: guided exploration and the large-margin loss
-# follow nearest_revisit (nearest frontier, but the nearest known landmark while the robot's pose
-# covariance trace exceeds planners.nearest_revisit.trace) instead of nearest frontier
-# (docs/training.md, "The revisiting demonstrator").
+# The paper config with the revisiting demonstrator, kept as a named variant for the ablation:
+# guided exploration and the large-margin loss follow nearest_revisit (nearest frontier, but the
+# nearest known landmark while the robot's pose covariance trace exceeds
+# planners.nearest_revisit.trace) instead of nearest frontier. It finished less often than the
+# paper config and no more accurately (docs/training.md, "The revisiting demonstrator").
 base: paper
 train:
   dqn:
     demonstrator: nearest_revisit
+evaluate:
+  # the ablation pairs these learned rows with the paper config's episodes (same maps and
+  # episode seeds), so the baselines and sweeps are not run again
+  methods: [learned]
+  sweeps: []
+  map_sets: []
