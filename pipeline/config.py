@@ -478,7 +478,8 @@ class EvaluateConfig:
 # --------------------------------------------------------------------------------------------------
 @dataclass
 class TablesConfig:
-    # Bootstrap resamples for the 95 % intervals, and the seed of their generator.
+    # Bootstrap resamples for the 95 % intervals, and the seed their generators derive from (one
+    # generator per interval, from this seed and its labels: `aggregate.interval_stream`).
     bootstrap: int = spec(2000, ge=100, le=1_000_000)
     seed: int = spec(0, ge=0)
 

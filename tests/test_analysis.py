@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.analysis.aggregate import (improvement_table, iqm, metrics_json,
+from pipeline.analysis.aggregate import (improvement_table, interval_stream, iqm, metrics_json,
                                          paired_differences,
                                          probability_of_improvement, stratified_bootstrap_ci,
                                          summarise, variant_table)
@@ -63,6 +63,27 @@ def test_summary_means_failures_and_interval():
     assert b_succ["n"] == 7 and b_succ["n_failed"] == 1 and b_succ["mean"] == 0.0
     a_succ = s[(s["method"] == "a") & (s["metric"] == "success_rate")].iloc[0]
     assert a_succ["mean"] == pytest.approx(2 / 6)
+
+
+def test_an_interval_does_not_depend_on_the_other_methods_in_the_table():
+    """Adding a method (a user's new planner) moves no other method's interval, in the summary
+    or in the paired differences; a different tables seed does move them."""
+    ep = _episodes()
+    c = ep[ep["method"] == "a"].assign(method="aa", exploration_ratio=lambda d: d[
+        "exploration_ratio"] - 0.1)
+    cols = ["method", "metric", "ci_lo", "ci_hi"]
+    alone = summarise(ep, n_resamples=300)[cols]
+    more = summarise(pd.concat([ep, c]), n_resamples=300)[cols]
+    pd.testing.assert_frame_equal(alone, more[more["method"] != "aa"].reset_index(drop=True))
+    pc = ["method", "baseline", "metric", "ci_lo", "ci_hi"]
+    p_alone = paired_differences(ep, n_resamples=300)[pc]
+    p_more = paired_differences(pd.concat([ep, c]), n_resamples=300)[pc]
+    keep = (p_more["method"] != "aa") & (p_more["baseline"] != "aa")
+    pd.testing.assert_frame_equal(p_alone, p_more[keep].reset_index(drop=True))
+    draw = lambda *a: interval_stream(*a).integers(0, 2**31, 4).tolist()  # noqa: E731
+    assert draw(0, "a", 3, "rmse_pose") == draw(0, "a", 3, "rmse_pose")
+    assert draw(0, "a", 3, "rmse_pose") != draw(1, "a", 3, "rmse_pose")
+    assert draw(0, "a", 3, "rmse_pose") != draw(0, "aa", 3, "rmse_pose")
 
 
 def test_stratified_bootstrap_resamples_within_maps():

@@ -3,7 +3,14 @@ improvement (rliable conventions: a task is a map, a run is an evaluation seed).
 
 Failed (crashed) episodes are never dropped: they count as unsuccessful in `success_rate` and in
 `n_failed`; the continuous metrics of a cell are over its episodes that produced them.
+
+Every interval draws its resamples from a generator of its own, seeded by the tables' seed and
+the interval's labels (cell, method or pair, metric; `interval_stream`): an interval never
+depends on which other methods, cells or metrics the table holds, so adding a planner to the
+evaluation moves no other method's interval.
 """
+
+import hashlib
 
 import numpy as np
 import pandas as pd
@@ -23,6 +30,14 @@ def iqm(x: np.ndarray) -> float:
     """Interquartile mean: the 25 % trimmed mean."""
     x = np.asarray(x, float)
     return float(trim_mean(x, 0.25)) if len(x) else float("nan")
+
+
+def interval_stream(seed: int, *labels) -> np.random.Generator:
+    """The bootstrap generator of one interval: SeedSequence([seed, hash of each label's text])
+    (BLAKE2b, stable across processes and Python versions)."""
+    words = [int.from_bytes(hashlib.blake2b(str(x).encode(), digest_size=4).digest(), "little")
+             for x in labels]
+    return np.random.default_rng([seed, *words])
 
 
 def stratified_bootstrap_ci(values: np.ndarray, strata: np.ndarray, rng: np.random.Generator,
@@ -76,13 +91,13 @@ def _metric_values(group: pd.DataFrame, metric: str) -> np.ndarray:
 
 def summarise(episodes: pd.DataFrame, seed: int = 0, n_resamples: int = 2000) -> pd.DataFrame:
     """One row per cell (method x team size x comm x map set x noise) and metric."""
-    rng = np.random.default_rng(seed)
     rows = []
     for key, g in episodes.groupby(CELL, sort=True):
         for metric in METRICS:
             v = _metric_values(g, metric)
             fin = v[np.isfinite(v)]
-            lo, hi = stratified_bootstrap_ci(v, g["map"].to_numpy(), rng, n_resamples)
+            lo, hi = stratified_bootstrap_ci(v, g["map"].to_numpy(),
+                                             interval_stream(seed, *key, metric), n_resamples)
             rows.append({**dict(zip(CELL, key)), "metric": metric, "n": len(g),
                          "n_failed": int(g["failed"].sum()),
                          "mean": float(fin.mean()) if len(fin) else float("nan"),
@@ -128,7 +143,6 @@ def paired_differences(episodes: pd.DataFrame, seed: int = 0, n_resamples: int =
     noise), the mean over the episodes both ran (same map and seed) of metric(a) - metric(b),
     its stratified bootstrap 95 % interval, and the probability of improvement of a over b. A
     method run by several training seeds enters each episode with its mean over the seeds."""
-    rng = np.random.default_rng(seed)
     rows = []
     keys = ["team_size", "comm", "map_set", "noise"]
     data = episodes.assign(success_rate=episodes["success"].astype(float))
@@ -148,7 +162,9 @@ def paired_differences(episodes: pd.DataFrame, seed: int = 0, n_resamples: int =
                     d = (wide[a].loc[both, metric].astype(float) -
                          wide[b].loc[both, metric].astype(float)).dropna()
                     maps = d.index.get_level_values("map").to_numpy()
-                    lo, hi = stratified_bootstrap_ci(d.to_numpy(), maps, rng, n_resamples)
+                    lo, hi = stratified_bootstrap_ci(
+                        d.to_numpy(), maps, interval_stream(seed, *key, a, b, metric),
+                        n_resamples)
                     better = HIGHER_IS_BETTER.get(metric, True)
                     rows.append({**dict(zip(keys, key)), "method": a, "baseline": b,
                                  "metric": metric, "n": len(d),
