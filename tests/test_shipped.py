@@ -96,6 +96,10 @@ def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypat
     assert (plain.train.decisions, paper.train.decisions) == (40000, 40000)
     assert plain.sim == paper.sim and plain.evaluate.seeds == paper.evaluate.seeds
     assert plain.evaluate.methods == ["learned"]
+    revisit = load_config("paper_revisit")
+    assert (paper.train.dqn.demonstrator, revisit.train.dqn.demonstrator) == \
+        ("nearest", "nearest_revisit")
+    assert revisit.train.dqn.margin_weight == 0.1 and revisit.train.decisions == 40000
     (tmp_path / "a.yaml").write_text("base: b\nmaps: {count: 4}\n")
     (tmp_path / "b.yaml").write_text("base: a\n")
     (tmp_path / "c.yaml").write_text("base: nowhere\n")
@@ -146,7 +150,7 @@ def test_every_committed_bundle_serves_the_config_of_its_name():
     from pipeline.stages.shipped import check_bundle
     root = Path(__file__).resolve().parents[1]
     names = sorted(p.name for p in (root / "results/reference/policies").iterdir())
-    assert {"paper", "paper_guided", "paper_plain"} <= set(names)
+    assert {"paper", "paper_guided", "paper_plain", "paper_revisit"} <= set(names)
     for name in names:
         cfg = load_config(name)
         for s in cfg.train.seeds:
