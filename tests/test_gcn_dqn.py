@@ -482,10 +482,8 @@ def test_the_demonstrator_guides_the_actors_and_labels_the_margin_loss():
     """train.dqn.demonstrator: the actors' guided exploration follows it and every stored
     transition's guide is its choice on the stored state (one-step transitions here)."""
     from pipeline.agents.baselines import NearestRevisit, demonstration
-    from pipeline.agents.training import (ActorTask, Trainer, collect_episode, demonstrator_policy,
-                                          dqn_params)
-    assert isinstance(demonstrator_policy(dqn_params(load_config("paper_revisit"))),
-                      NearestRevisit)
+    from pipeline.agents.training import ActorTask, Trainer, collect_episode, demonstrator_policy
+    assert isinstance(demonstrator_policy(load_config("paper_revisit")), NearestRevisit)
     cfg = load_config("smoke", ["train.dqn.demonstrator=nearest_revisit",
                                 "planners.nearest_revisit.trace=0.01", "train.dqn.n_step=1",
                                 "train.dqn.margin_weight=0.1", "train.dqn.explore_guide=1.0"])

@@ -26,8 +26,8 @@ import numpy as np
 import torch
 from scipy.stats import bootstrap
 
-from pipeline.agents.baselines import (NearestFrontier, NearestRevisit, RandomFrontier,
-                                      demonstration)
+from pipeline import methods
+from pipeline.agents.baselines import NearestFrontier, RandomFrontier, demonstration
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, QNetwork, ReplayBuffer,
                                      Transition, epsilon_greedy, greedy_actions, prepare)
 from pipeline.config import Config, params_from
@@ -53,11 +53,11 @@ def dqn_params(cfg: Config) -> DQNParams:
                        demonstrator_trace=cfg.planners.nearest_revisit.trace)
 
 
-def demonstrator_policy(p: DQNParams):
-    """The planner whose choices guide exploration (`NearestFrontier` or `NearestRevisit`);
-    `baselines.demonstration` reads the same choice from a stored graph."""
-    return NearestFrontier() if p.demonstrator == "nearest" else \
-        NearestRevisit(p.demonstrator_trace)
+def demonstrator_policy(cfg: Config):
+    """The planner train.dqn.demonstrator names, with its `planners` constants, whose choices
+    guide exploration; `baselines.demonstration` reads the same choice from a stored graph."""
+    name = cfg.train.dqn.demonstrator
+    return methods.build(name, params=methods.planner_params(name, cfg.planners))
 
 
 def training_world(cfg: Config, k: int, base_seed: int | None = None):
@@ -155,7 +155,7 @@ def collect_episode(task: ActorTask) -> EpisodeData:
     cfg, e = task.cfg, task.episode
     rng = np.random.default_rng([task.seed, 2, e])
     policy = EpsilonGreedy(load_q(net_params(cfg), task.weights), task.epsilon,
-                           cfg.train.dqn.explore_guide, rng, demonstrator_policy(dqn_params(cfg)))
+                           cfg.train.dqn.explore_guide, rng, demonstrator_policy(cfg))
     transitions: list = []
     try:
         s = run_episode(TeamEnv(training_world(cfg, e), cfg.sim), policy, seed=e,
