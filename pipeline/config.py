@@ -378,6 +378,9 @@ class NearestRevisitConfig:
     # this (m^2 + rad^2); 0.6 had the lowest pose RMSE of 0.3-1.0 on the 20 maps at some
     # success and return (docs/training.md, "The revisiting demonstrator").
     trace: float = spec(0.6, gt=0.0)
+    # Ours: revisit only a landmark within this distance of the robot, m (0: at any distance);
+    # 5-20 m were worse than 0 in success and return and no better in accuracy (docs/training.md).
+    radius: float = spec(0.0, ge=0.0)
 
 
 @dataclass

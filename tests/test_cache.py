@@ -184,6 +184,11 @@ READS = {
     "train.decisions=123": {"train", "select", "evaluate", "tables", "figures"},
     "select.validation_maps=3": {"select", "evaluate", "tables", "figures"},
     "evaluate.seeds=3": {"evaluate", "tables", "figures"},
+    # the demonstrator's constants retrain (the actors' guide and the margin labels read them);
+    # another planner's constants do not
+    "planners.nearest_revisit.trace=0.8": {"train", "select", "evaluate", "tables", "figures"},
+    "planners.nearest_revisit.radius=10.0": {"train", "select", "evaluate", "tables", "figures"},
+    "planners.cost_utility.w_task=5.0": {"evaluate", "tables", "figures"},
     "evaluate.workers=2": set(),
     "evaluate.shipped_dir=elsewhere": set(),
     "tables.bootstrap=999": {"tables", "figures"},

@@ -126,6 +126,20 @@ def test_nearest_revisit_revisits_only_while_uncertain():
     assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6) == 2
 
 
+def test_nearest_revisit_radius_limits_the_revisits():
+    """With a radius only revisiting frontiers that near count; radius 0 is any distance."""
+    from pipeline.agents.baselines import revisit_when_uncertain
+    kind = np.array([EXPLORATION, REVISIT, EXPLORATION, REVISIT])
+    dist = np.array([3.0, 9.0, 1.0, 6.0])
+    allowed = np.ones(4, bool)
+    assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6, radius=0.0) == 3
+    assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6, radius=6.0) == 3
+    assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6, radius=5.0) == 2
+    allowed[3] = False
+    assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6, radius=10.0) == 1
+    assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6, radius=8.0) == 2
+
+
 def test_cost_utility_avoids_a_teammates_goal(env):
     p = env.knowledge.slam.current[0, :2]
     env.knowledge.comms.latest[0][1].payload.goal[:] = p + [5.0, 0.0]  # teammate 1 heads there

@@ -43,10 +43,13 @@ def nearest_in_graph(graph) -> int:
 
 
 def revisit_when_uncertain(allowed: np.ndarray, kind: np.ndarray, distance: np.ndarray,
-                           current_trace: float, trace: float) -> int:
+                           current_trace: float, trace: float, radius: float = 0.0) -> int:
     """The nearest allowed revisiting frontier when the robot's pose covariance trace exceeds
-    `trace` and one is allowed; `preferred_exploration` by `distance` otherwise."""
+    `trace` and one is allowed (within `radius` m of the robot; 0: at any distance);
+    `preferred_exploration` by `distance` otherwise."""
     revisit = allowed & (kind == REVISIT)
+    if radius > 0:
+        revisit &= distance <= radius
     if current_trace > trace and revisit.any():
         return int(np.argmin(np.where(revisit, distance, np.inf)))
     return preferred_exploration(allowed, kind, distance)
@@ -55,16 +58,16 @@ def revisit_when_uncertain(allowed: np.ndarray, kind: np.ndarray, distance: np.n
 DEMONSTRATORS = ("nearest", "nearest_revisit")
 
 
-def demonstration(graph, demonstrator: str, trace: float) -> int:
+def demonstration(graph, demonstrator: str, trace: float, radius: float = 0.0) -> int:
     """The demonstrator's choice read from an exploration graph alone (frontier distances,
     kinds, the action mask and the current pose's covariance trace): "nearest" is
-    `NearestFrontier`, "nearest_revisit" `NearestRevisit` with threshold `trace`."""
+    `NearestFrontier`, "nearest_revisit" `NearestRevisit` with threshold `trace` and `radius`."""
     if demonstrator == "nearest":
         return nearest_in_graph(graph)
     if demonstrator == "nearest_revisit":
         return revisit_when_uncertain(graph.action_mask, graph.frontier_kind,
                                       graph.x[graph.frontier_mask, 0], float(graph.x[0, 1]),
-                                      trace)
+                                      trace, radius)
     raise ValueError(f"demonstrator must be one of {DEMONSTRATORS}, got {demonstrator!r}")
 
 
@@ -86,16 +89,16 @@ class NearestFrontier:
 class NearestRevisit:
     """Nearest frontier that closes loops when lost: the nearest allowed revisiting frontier
     (a spot that observes a known landmark again) while the trace of the robot's pose covariance
-    exceeds `trace` (m^2 + rad^2, the exploration graph's current-pose feature), the nearest
-    exploration frontier otherwise. A demonstrator for the learner (train.dqn.demonstrator) and
+    exceeds `trace` (m^2 + rad^2, the exploration graph's current-pose feature) and one lies
+    within `radius` m (0: at any distance), the nearest exploration frontier otherwise. A demonstrator for the learner (train.dqn.demonstrator) and
     a baseline of its own."""
     name = "nearest_revisit"
 
-    def __init__(self, trace: float = 0.6):
-        self.trace = trace
+    def __init__(self, trace: float = 0.6, radius: float = 0.0):
+        self.trace, self.radius = trace, radius
 
     def choose(self, obs) -> int:
-        return demonstration(obs.graph, self.name, self.trace)
+        return demonstration(obs.graph, self.name, self.trace, self.radius)
 
 
 def task_penalty(xy: np.ndarray, teammate_goals: np.ndarray, radius: float) -> np.ndarray:

@@ -337,6 +337,7 @@ class DQNParams:
     margin: float = 0.1             # its margin, in the learner's (scaled) reward units
     demonstrator: str = "nearest"   # whose choices guide and margin follow (baselines)
     demonstrator_trace: float = 0.6  # nearest_revisit's pose covariance trace threshold
+    demonstrator_radius: float = 0.0  # and its revisit radius, m (0: any distance)
 
 
 class DQN:

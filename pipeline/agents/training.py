@@ -50,7 +50,8 @@ def dqn_params(cfg: Config) -> DQNParams:
     d = cfg.train.dqn
     return params_from(DQNParams, d, eps_decay_decisions=int(d.eps_fraction * cfg.train.decisions),
                        lr_decay_decisions=cfg.train.decisions,
-                       demonstrator_trace=cfg.planners.nearest_revisit.trace)
+                       demonstrator_trace=cfg.planners.nearest_revisit.trace,
+                       demonstrator_radius=cfg.planners.nearest_revisit.radius)
 
 
 def demonstrator_policy(cfg: Config):
@@ -216,8 +217,9 @@ class Trainer:
                 return hit[1]
             for tr in res.transitions:
                 nxt = None if tr.next_state is None else view(tr.next_state)
-                guide = demonstration(tr.state, self.p.demonstrator, self.p.demonstrator_trace) \
-                    if self.p.margin_weight > 0 else -1
+                guide = demonstration(tr.state, self.p.demonstrator, self.p.demonstrator_trace,
+                                      self.p.demonstrator_radius) if self.p.margin_weight > 0 \
+                    else -1
                 one = Transition(view(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
                                  tr.terminated, transition_discount(self.p, tr.steps), guide)
                 for t in nstep.push(tr.robot, one):

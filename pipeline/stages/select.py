@@ -25,7 +25,8 @@ from pipeline.agents.training import heldout_returns, learning_evidence
 from pipeline.analysis.learning import curve_evidence
 from pipeline.cache import Stage
 from pipeline.config import Config
-from pipeline.stages.train import EXECUTION, LEARNER_CODE, NOT_READ, executor_of, one_seed
+from pipeline.stages.train import (EXECUTION, LEARNER_CODE, NOT_READ, SECTIONS, executor_of,
+                                   one_seed)
 
 
 def candidates(train_dir: Path) -> list[tuple[str, Path]]:
@@ -63,6 +64,6 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     (out / "heldout.json").write_text(json.dumps(evidence, indent=2) + "\n")
 
 
-STAGE = Stage(name="select", area="results", sections=("maps", "sim", "train", "select"),
+STAGE = Stage(name="select", area="results", sections=(*SECTIONS, "select"),
               inputs=("train",), code=("stages/select.py", *LEARNER_CODE), run=run,
               exclude=NOT_READ + EXECUTION)

@@ -133,6 +133,10 @@ NOT_READ = ("maps.count", "maps.base_seed")
 # How the work is executed: never changes the weights.
 EXECUTION = ("train.executor", "train.workers", "train.scheduler")
 
-STAGE = Stage(name="train", area="results", sections=("maps", "sim", "train"), inputs=(),
+# The demonstrator's constants (train.dqn.demonstrator: nearest_revisit's threshold and radius):
+# the actors' guide and the margin loss's labels follow them.
+SECTIONS = ("maps", "sim", "train", "planners.nearest_revisit")
+
+STAGE = Stage(name="train", area="results", sections=SECTIONS, inputs=(),
               code=("stages/train.py", *LEARNER_CODE),
               run=run, resumable=True, exclude=NOT_READ + EXECUTION)
