@@ -20,7 +20,7 @@ import torch
 
 from pipeline import methods
 from pipeline.agents.gcn_dqn import NetParams
-from pipeline.agents.training import load_q
+from pipeline.agents.training import episode_error, load_q
 from pipeline.config import CommSetting, Config, NoiseSetting, SimConfig
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
@@ -150,7 +150,7 @@ def run_task(task: EvalTask, policy_factory=make_policy) -> tuple[dict, list[dic
         s = run_episode(env, policy, seed=task.episode_seed, rp=task.reward, keep_records=True)
     except Exception as err:  # recorded, never raised: a failed episode is a row, not a gap
         last = traceback.extract_tb(err.__traceback__)[-1]
-        row.update({"why": f"error: {type(err).__name__}: {err} "
+        row.update({"why": f"{episode_error(err)} "
                            f"({last.filename.rsplit('/', 1)[-1]}:{last.lineno})",
                     "success": False, "failed": True})
         return row, []

@@ -211,6 +211,21 @@ def test_a_crashing_policy_gives_an_error_row(tasks):
     assert records == []
 
 
+class _GtsamLikeCrash:
+    def choose(self, obs):
+        raise RuntimeError("\nIndeterminate linear system detected while working near\n"
+                           "variable 7061644215716937884 (Symbol: b156).\n\nThrown when ...")
+
+
+def test_an_error_row_says_why_on_one_line(tasks):
+    """gtsam's messages span lines; episodes.csv keeps one line per episode (as training's log)."""
+    row, _ = run_task(tasks[0], policy_factory=lambda t: _GtsamLikeCrash())
+    assert row["why"].startswith("error: RuntimeError: Indeterminate linear system detected "
+                                 "while working near variable 7061644215716937884 (Symbol: b156). "
+                                 "Thrown when ... (")
+    assert "\n" not in row["why"]
+
+
 def _summarise(results):
     eps = pd.DataFrame([r for r, _ in results])
     dec = pd.DataFrame([d for _, recs in results for d in recs])
