@@ -384,10 +384,19 @@ class NearestRevisitConfig:
 
 
 @dataclass
+class NearestEMConfig(EMConfig):
+    # Ours: EM decides while the robot's pose covariance trace exceeds this (m^2 + rad^2), nearest
+    # frontier otherwise; its EM constants are its own copy of `em`'s. 0.3-1.0 were no better
+    # than nearest frontier in both accuracy and return (docs/training.md).
+    trace: float = spec(0.6, gt=0.0)
+
+
+@dataclass
 class PlannersConfig:
     cost_utility: CostUtilityConfig = field(default_factory=CostUtilityConfig)
     nearest_revisit: NearestRevisitConfig = field(default_factory=NearestRevisitConfig)
     em: EMConfig = field(default_factory=EMConfig)
+    nearest_em: NearestEMConfig = field(default_factory=NearestEMConfig)
 
 
 # --------------------------------------------------------------------------------------------------

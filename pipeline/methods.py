@@ -20,6 +20,7 @@ POLICIES = {
     "nearest_revisit": ("pipeline.agents.baselines:NearestRevisit", "nearest_revisit"),
     "cost_utility": ("pipeline.agents.baselines:CostUtility", "cost_utility"),
     "em": ("pipeline.agents.em:EMPlanner", "em"),
+    "nearest_em": ("pipeline.agents.em:NearestEM", "nearest_em"),
 }
 # Methods that act without any communication (the evaluation forces drop = 1 for them).
 NO_COMMUNICATION = ("learned_nocomm",)

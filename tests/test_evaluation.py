@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from pipeline.agents.baselines import CostUtility, NearestFrontier
-from pipeline.agents.em import EMPlanner, propagate_straight
+from pipeline.agents.em import EMPlanner, NearestEM, propagate_straight
 from pipeline.agents.training import net_params, reward_params
 from pipeline.config import load_config
 from pipeline.evaluation import cells, grid, run_task
@@ -180,6 +180,12 @@ def test_em_prefers_a_revisit_when_the_pose_is_uncertain(env):
 
     assert pick(np.diag([4.0, 4.0, 0.05])) == 1
     assert pick(np.diag([1e-4, 1e-4, 1e-6])) == 0
+    # nearest_em hands the uncertain robot to EM (the revisit) and keeps the nearest exploration
+    # frontier otherwise, where nearest frontier itself takes the exploration frontier both times
+    em = NearestEM(trace=0.6, w_distance=0.0, w_task=0.0)
+    assert pick(np.diag([4.0, 4.0, 0.05])) == 1 and pick(np.diag([0.2, 0.2, 0.05])) == 0
+    em = NearestFrontier()
+    assert pick(np.diag([4.0, 4.0, 0.05])) == 0
 
 
 def test_em_closed_form_propagation_matches_the_step_recursion():

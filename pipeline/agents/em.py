@@ -27,7 +27,7 @@ All candidates advance together, one virtual pose at a time (`predicted_map_gain
 
 import numpy as np
 
-from pipeline.agents.baselines import task_penalty
+from pipeline.agents.baselines import nearest_exploration, task_penalty
 from pipeline.geometry import body_to_world, inv2
 from pipeline.mapping.virtual_map import cell_covariance, covariance_intersection, jacobians
 
@@ -159,3 +159,19 @@ class EMPlanner:
 
     def choose(self, obs) -> int:
         return int(np.argmin(np.where(obs.frontiers.allowed, self.utilities(obs), np.inf)))
+
+
+class NearestEM:
+    """Nearest frontier that hands the decision to the EM planner while the robot is uncertain:
+    EM's choice (constants as `EMPlanner`'s) while the trace of the robot's pose covariance
+    exceeds `trace` (m^2 + rad^2), the nearest exploration frontier otherwise. EM picks which
+    revisit (or none) pays for the map, where `NearestRevisit` takes the nearest revisit."""
+    name = "nearest_em"
+
+    def __init__(self, trace: float = 0.6, **em):
+        self.trace, self.em = trace, EMPlanner(**em)
+
+    def choose(self, obs) -> int:
+        if float(np.trace(obs.pose_cov)) > self.trace:
+            return self.em.choose(obs)
+        return nearest_exploration(obs.frontiers, obs.pose)
