@@ -27,9 +27,11 @@ train:
 evaluate:
   # every method, nearest_revisit (the accuracy-minded nearest frontier) included
   methods: [learned, learned_nocomm, nearest, nearest_revisit, random, cost_utility, em]
-  # two episode seeds per map in the base cell (the paired claims); the sweeps run one, and the
-  # first training seed's policy except on the other map sizes (generalisation, every seed)
-  seeds: 2
+  # four episode seeds per map in the base cell (the paired claims: with two, the learned team's
+  # return over nearest read +4 [-17, +25], with five -11 [-28, +6]; docs/training.md, "How many
+  # episodes a claim needs"); the sweeps run one, and the first training seed's policy except on
+  # the other map sizes (generalisation, every seed)
+  seeds: 4
   map_sets:
     # beyond the paper: smaller and larger areas at the same landmark density
     - {name: small, size: 40.0, landmarks: 5}
