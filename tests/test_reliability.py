@@ -220,8 +220,12 @@ def test_an_interrupted_evaluation_leaves_no_workers_and_no_folder(tmp_path, sig
     args = ["evaluate", "--config", "smoke", "evaluate.workers=2", "sim.episode.max_steps=300",
             "evaluate.methods=[nearest,em]", "evaluate.sweeps=[]", "evaluate.map_sets=[]",
             "evaluate.seeds=4"]
+    # the run gets SIGINT's default disposition, as from a terminal: a test suite started in the
+    # background (`cmd &` without job control) passes SIGINT on as ignored, and Python then keeps
+    # ignoring it, so the run would finish with exit 0
     proc = subprocess.Popen([sys.executable, "-m", "pipeline", *args], cwd=tmp_path, env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     workers: set[int] = set()
     deadline = time.monotonic() + 90
     while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
