@@ -90,8 +90,8 @@ class NearestRevisit:
     """Nearest frontier that closes loops when lost: the nearest allowed revisiting frontier
     (a spot that observes a known landmark again) while the trace of the robot's pose covariance
     exceeds `trace` (m^2 + rad^2, the exploration graph's current-pose feature) and one lies
-    within `radius` m (0: at any distance), the nearest exploration frontier otherwise. A demonstrator for the learner (train.dqn.demonstrator) and
-    a baseline of its own."""
+    within `radius` m (0: at any distance), the nearest exploration frontier otherwise. A
+    demonstrator for the learner (train.dqn.demonstrator) and a baseline of its own."""
     name = "nearest_revisit"
 
     def __init__(self, trace: float = 0.6, radius: float = 0.0):
