@@ -481,7 +481,7 @@ def test_nearest_revisit_read_from_the_graph_follows_the_observation(paper_cfg, 
 def test_the_demonstrator_guides_the_actors_and_labels_the_margin_loss():
     """train.dqn.demonstrator: the actors' guided exploration follows it and every stored
     transition's guide is its choice on the stored state (one-step transitions here)."""
-    from pipeline.agents.baselines import NearestRevisit, demonstration
+    from pipeline.agents.baselines import NearestRevisit
     from pipeline.agents.training import ActorTask, Trainer, collect_episode, demonstrator_policy
     assert isinstance(demonstrator_policy(load_config("paper_revisit")), NearestRevisit)
     cfg = load_config("smoke", ["train.dqn.demonstrator=nearest_revisit",
@@ -489,7 +489,7 @@ def test_the_demonstrator_guides_the_actors_and_labels_the_margin_loss():
                                 "train.dqn.margin_weight=0.1", "train.dqn.explore_guide=1.0"])
     tr = Trainer(cfg, 0)
     res = collect_episode(ActorTask(cfg, 0, 0, 1.0, tr.published))   # every decision explores
-    want = [demonstration(t.state, "nearest_revisit", 0.01) for t in res.transitions]
+    want = [NearestRevisit(trace=0.01).from_graph(t.state) for t in res.transitions]
     assert [t.action for t in res.transitions] == want
     assert any(t.state.frontier_kind[a] == 1 for t, a in zip(res.transitions, want))
     tr.absorb([res])

@@ -55,22 +55,6 @@ def revisit_when_uncertain(allowed: np.ndarray, kind: np.ndarray, distance: np.n
     return preferred_exploration(allowed, kind, distance)
 
 
-DEMONSTRATORS = ("nearest", "nearest_revisit")
-
-
-def demonstration(graph, demonstrator: str, trace: float, radius: float = 0.0) -> int:
-    """The demonstrator's choice read from an exploration graph alone (frontier distances,
-    kinds, the action mask and the current pose's covariance trace): "nearest" is
-    `NearestFrontier`, "nearest_revisit" `NearestRevisit` with threshold `trace` and `radius`."""
-    if demonstrator == "nearest":
-        return nearest_in_graph(graph)
-    if demonstrator == "nearest_revisit":
-        return revisit_when_uncertain(graph.action_mask, graph.frontier_kind,
-                                      graph.x[graph.frontier_mask, 0], float(graph.x[0, 1]),
-                                      trace, radius)
-    raise ValueError(f"demonstrator must be one of {DEMONSTRATORS}, got {demonstrator!r}")
-
-
 def nearest_exploration(frontiers, xy: np.ndarray) -> int:
     """Index of the nearest allowed exploration frontier (Euclidean, from `xy`)."""
     return preferred_exploration(frontiers.allowed, frontiers.kind,
@@ -85,6 +69,11 @@ class NearestFrontier:
     def choose(self, obs) -> int:
         return nearest_exploration(obs.frontiers, obs.pose)
 
+    def from_graph(self, graph) -> int:
+        """The same choice read from an exploration graph alone (a demonstrator's labels of
+        stored states for the learner's margin loss)."""
+        return nearest_in_graph(graph)
+
 
 class NearestRevisit:
     """Nearest frontier that closes loops when lost: the nearest allowed revisiting frontier
@@ -98,7 +87,14 @@ class NearestRevisit:
         self.trace, self.radius = trace, radius
 
     def choose(self, obs) -> int:
-        return demonstration(obs.graph, self.name, self.trace, self.radius)
+        return self.from_graph(obs.graph)
+
+    def from_graph(self, graph) -> int:
+        """Its choice from an exploration graph alone (frontier distances, kinds, the action mask
+        and the current pose's covariance trace): what it labels stored states with."""
+        return revisit_when_uncertain(graph.action_mask, graph.frontier_kind,
+                                      graph.x[graph.frontier_mask, 0], float(graph.x[0, 1]),
+                                      self.trace, self.radius)
 
 
 def task_penalty(xy: np.ndarray, teammate_goals: np.ndarray, radius: float) -> np.ndarray:

@@ -335,9 +335,6 @@ class DQNParams:
     discount: str = "decision"      # gamma per "decision" or per simulation "step"
     margin_weight: float = 0.0      # weight of the large-margin loss on the guide's actions
     margin: float = 0.1             # its margin, in the learner's (scaled) reward units
-    demonstrator: str = "nearest"   # whose choices guide and margin follow (baselines)
-    demonstrator_trace: float = 0.6  # nearest_revisit's pose covariance trace threshold
-    demonstrator_radius: float = 0.0  # and its revisit radius, m (0: any distance)
 
 
 class DQN:

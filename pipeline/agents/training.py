@@ -27,7 +27,7 @@ import torch
 from scipy.stats import bootstrap
 
 from pipeline import methods
-from pipeline.agents.baselines import NearestFrontier, RandomFrontier, demonstration
+from pipeline.agents.baselines import NearestFrontier, RandomFrontier
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, QNetwork, ReplayBuffer,
                                      Transition, epsilon_greedy, greedy_actions, prepare)
 from pipeline.config import Config, params_from
@@ -49,14 +49,12 @@ def net_params(cfg: Config) -> NetParams:
 def dqn_params(cfg: Config) -> DQNParams:
     d = cfg.train.dqn
     return params_from(DQNParams, d, eps_decay_decisions=int(d.eps_fraction * cfg.train.decisions),
-                       lr_decay_decisions=cfg.train.decisions,
-                       demonstrator_trace=cfg.planners.nearest_revisit.trace,
-                       demonstrator_radius=cfg.planners.nearest_revisit.radius)
+                       lr_decay_decisions=cfg.train.decisions)
 
 
 def demonstrator_policy(cfg: Config):
     """The planner train.dqn.demonstrator names, with its `planners` constants, whose choices
-    guide exploration; `baselines.demonstration` reads the same choice from a stored graph."""
+    guide exploration and, read from a stored graph (its `from_graph`), label the margin loss."""
     name = cfg.train.dqn.demonstrator
     return methods.build(name, params=methods.planner_params(name, cfg.planners))
 
@@ -175,6 +173,7 @@ class Trainer:
     def __init__(self, cfg: Config, seed: int):
         self.cfg, self.seed = cfg, seed
         self.p = dqn_params(cfg)
+        self.demonstrator = demonstrator_policy(cfg)   # labels stored states (margin loss)
         self.reward_scale = cfg.train.dqn.reward_scale
         self.dqn = DQN(net_params(cfg), self.p, seed=seed)
         self.buffer = ReplayBuffer(self.p.buffer_size)
@@ -217,9 +216,7 @@ class Trainer:
                 return hit[1]
             for tr in res.transitions:
                 nxt = None if tr.next_state is None else view(tr.next_state)
-                guide = demonstration(tr.state, self.p.demonstrator, self.p.demonstrator_trace,
-                                      self.p.demonstrator_radius) if self.p.margin_weight > 0 \
-                    else -1
+                guide = self.demonstrator.from_graph(tr.state) if self.p.margin_weight > 0 else -1
                 one = Transition(view(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
                                  tr.terminated, transition_discount(self.p, tr.steps), guide)
                 for t in nstep.push(tr.robot, one):
