@@ -219,3 +219,41 @@ def test_factorizations_agree(paper_world, paper_cfg):
     chol = _episode(paper_world, with_factorization("CHOLESKY"), steps=60)
     assert qr.cfg.slam.factorization != chol.cfg.slam.factorization
     np.testing.assert_allclose(qr.knowledge.slam.current, chol.knowledge.slam.current, atol=1e-6)
+
+
+class _Indeterminate:
+    """An iSAM2 whose `marginalCovariance` raises what gtsam raises on an ill-conditioned Bayes
+    tree (or another error, `message`); everything else is the real iSAM2's."""
+
+    def __init__(self, isam, message="Indeterminate linear system detected while working near "
+                                     "variable 7061644215716937889 (Symbol: b161)."):
+        self._isam, self._message = isam, message
+
+    def marginalCovariance(self, key):
+        raise RuntimeError(self._message)
+
+    def __getattr__(self, name):
+        return getattr(self._isam, name)
+
+
+def test_indeterminate_marginal_falls_back_to_the_joint_marginals(paper_world, paper_cfg):
+    """Where iSAM2 finds the system indeterminate, a covariance comes from gtsam.Marginals at the
+    linearisation point: the value iSAM2 gives where it works, to round-off; one Marginals per
+    update, counted; any other error is not caught."""
+    env = _episode(paper_world, paper_cfg, steps=60)
+    slam = env.knowledge.slam
+    keys = [pose_key(r, slam.n_poses[r] - 1) for r in range(slam.n)] + \
+        [landmark_key(j) for j in sorted(slam.landmarks)[:3]]
+    expected = [slam.covariance(k) for k in keys]
+    assert slam.fallbacks == 0
+    slam.isam = _Indeterminate(slam.isam)
+    for k, want in zip(keys, expected):
+        np.testing.assert_allclose(slam.covariance(k), want, rtol=0,
+                                   atol=1e-8 * np.abs(want).max())
+    assert slam.fallbacks == len(keys)
+    built = slam._fallback[1]
+    slam.covariance(keys[0])
+    assert slam._fallback[1] is built, "one joint Marginals per update"
+    slam.isam = _Indeterminate(slam.isam._isam, "some other gtsam error")
+    with pytest.raises(RuntimeError, match="some other"):
+        slam.covariance(keys[0])

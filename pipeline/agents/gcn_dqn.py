@@ -200,7 +200,15 @@ class SymmetricSpMM(torch.autograd.Function):
 
 class SymmetricGCNConv(GCNConv):
     """PyG's GCNConv on a symmetric normalised adjacency (`prepare` builds one): its sparse
-    product uses `SymmetricSpMM`. Same parameters, outputs and gradients (a test compares)."""
+    product uses `SymmetricSpMM`. Same parameters, outputs and gradients (a test compares).
+
+    `forward` is GCNConv's own sequence for a prepared sparse adjacency (linear map, sparse
+    product, bias) without the message-passing dispatch, which costs a third of a layer on
+    these small graphs; `message_and_aggregate` keeps PyG's `propagate` path working too."""
+
+    def forward(self, x: torch.Tensor, adj_t: torch.Tensor) -> torch.Tensor:
+        out = SymmetricSpMM.apply(adj_t, self.lin(x))
+        return out + self.bias if self.bias is not None else out
 
     def message_and_aggregate(self, adj_t, x):
         return SymmetricSpMM.apply(adj_t, x)
@@ -346,7 +354,9 @@ class DQN:
         self.p = p
         self.q = QNetwork(net)
         self.target = copy.deepcopy(self.q)
-        self.opt = torch.optim.Adam(self.q.parameters(), lr=p.lr)
+        # foreach: one fused step over all parameter tensors (the same arithmetic as the
+        # per-tensor loop, which torch picks on CPU by default)
+        self.opt = torch.optim.Adam(self.q.parameters(), lr=p.lr, foreach=True)
         self.updates = 0
 
     def epsilon(self, decisions: int) -> float:
@@ -396,7 +406,7 @@ class DQN:
                 loss = loss + self.p.margin_weight * per_graph[shown].mean()
         self.opt.zero_grad()
         loss.backward()
-        nn.utils.clip_grad_norm_(self.q.parameters(), self.p.max_grad_norm)
+        nn.utils.clip_grad_norm_(self.q.parameters(), self.p.max_grad_norm, foreach=True)
         self.opt.step()
         self.updates += 1
         if self.updates % self.p.target_every == 0:

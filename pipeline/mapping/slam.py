@@ -14,6 +14,12 @@ One `update()` per team step. The current pose of every robot and its marginal c
 refreshed after each update from iSAM2 itself (`calculateEstimatePose2`, `marginalCovariance`: for
 the newest variables, which sit at the root of the Bayes tree, these are cheap), and everything
 else (all poses, all landmarks, their covariances) is computed on demand at decision time.
+
+On a drifted, poorly conditioned estimate iSAM2's `marginalCovariance` can raise gtsam's
+indeterminate-system error where the graph itself is well posed; a covariance is then read from a
+joint `gtsam.Marginals` of the whole graph at iSAM2's linearisation point (the point its own
+marginals are computed at), built once per update (`fallbacks` counts them). Where that fails
+too, the error stands and the episode fails with it.
 """
 
 from dataclasses import dataclass
@@ -25,6 +31,7 @@ from gtsam.symbol_shorthand import L
 from pipeline.noise import NoiseModel
 
 ROBOT_CHARS = "abcdefgh"
+INDETERMINATE = "Indeterminate linear system"   # gtsam's IndeterminateLinearSystemException
 MAX_ROBOTS = len(ROBOT_CHARS)
 
 
@@ -120,6 +127,8 @@ class TeamSlam:
         self._values = gtsam.Values()
         self.version = 0                        # number of updates so far
         self._estimate_cache: tuple[int, tuple] | None = None
+        self.fallbacks = 0                      # covariances read from the joint Marginals
+        self._fallback: tuple[int, gtsam.Marginals] | None = None
 
     # -- building the graph ----------------------------------------------------------------------
     def initialize(self, start0: np.ndarray, observed: np.ndarray, z: np.ndarray) -> None:
@@ -199,7 +208,7 @@ class TeamSlam:
             k = pose_key(r, self.n_poses[r] - 1)
             p = self.isam.calculateEstimatePose2(k)
             self.current[r] = (p.x(), p.y(), p.theta())
-            self.current_cov[r] = self.isam.marginalCovariance(k)
+            self.current_cov[r] = self.covariance(k)
 
     # -- reading the solution --------------------------------------------------------------------
     def estimate(self) -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
@@ -223,7 +232,18 @@ class TeamSlam:
         return self._values.atPoint2(landmark_key(j))
 
     def covariance(self, key: int) -> np.ndarray:
-        return self.isam.marginalCovariance(key)
+        """The marginal covariance of one variable, from iSAM2 (see the module docstring for the
+        fallback when iSAM2 finds the system indeterminate)."""
+        try:
+            return self.isam.marginalCovariance(key)
+        except RuntimeError as err:
+            if INDETERMINATE not in str(err):
+                raise
+        if self._fallback is None or self._fallback[0] != self.version:
+            self._fallback = (self.version, gtsam.Marginals(self.isam.getFactorsUnsafe(),
+                                                            self.isam.getLinearizationPoint()))
+        self.fallbacks += 1
+        return self._fallback[1].marginalCovariance(key)
 
     def marginals(self) -> gtsam.Marginals:
         """A joint `gtsam.Marginals` over the whole current graph (for many covariances at once)."""
