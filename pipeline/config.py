@@ -268,6 +268,8 @@ class NetConfig:
     trace_scale: float = spec(0.1, gt=0.0)
     # Ours: edge weight 1 / (1 + d / edge_scale), d the edge length (m).
     edge_scale: float = spec(5.0, gt=0.0)
+    # The paper's GCN ("gcn"), or "typed": one weight matrix per edge type (docs/training.md).
+    conv: str = spec("gcn", choices=("gcn", "typed"))
 
 
 @dataclass

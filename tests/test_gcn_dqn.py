@@ -532,3 +532,100 @@ def test_a_training_episode_the_simulator_cannot_finish_is_logged_not_raised(tmp
     with pytest.raises(RuntimeError, match="every episode of the round from episode 0 failed; "
                                            "the first: error: TypeError: a bug"):
         train(cfg, tmp_path / "b", progress=False)
+
+
+TYPED = dataclasses.replace(NET, conv="typed")
+
+
+def _typed_raw_graph(n_other: int, n_frontier: int, rng) -> ExplorationGraph:
+    """A star graph whose undirected edges have random types (both directions alike)."""
+    raw = _raw_graph(n_other, n_frontier, rng)
+    half = raw.edge_index.shape[1] // 2
+    t = rng.integers(0, 5, half)
+    return dataclasses.replace(raw, edge_type=np.r_[t, t].astype(np.int64))
+
+
+def _dense_typed_layer(conv, g, h):
+    """Σ_t Â_t h W_t + b, with Â_t the dense normalised adjacency on type-t edges and the
+    self-loops as type 5, computed from the raw graph independently of `prepare`'s blocks."""
+    A = g["adj"]
+    out = torch.zeros(len(h), conv.out)
+    W = conv.weight.view(conv.out, conv.types, -1)
+    for t in range(conv.types):
+        At = torch.where(g["types"] == t, A, torch.zeros_like(A))
+        out = out + At @ (h @ W[:, t].T)
+    return out + conv.bias
+
+
+def _dense_types(raw: ExplorationGraph) -> dict:
+    n = raw.num_nodes
+    A = np.zeros((n, n))
+    types = np.full((n, n), -1)
+    for (i, j), d, t in zip(raw.edge_index.T.tolist(), raw.edge_weight.tolist(),
+                            raw.edge_type.tolist()):
+        A[i, j] = 1.0 / (1.0 + d / NET.edge_scale)
+        types[i, j] = t
+    A += 2 * np.eye(n)
+    types[np.arange(n), np.arange(n)] = 5
+    dinv = 1 / np.sqrt(A.sum(1))
+    return {"adj": torch.tensor(dinv[:, None] * A * dinv[None, :], dtype=torch.float32),
+            "types": torch.tensor(types)}
+
+
+def test_typed_layer_is_a_weight_per_edge_type_and_starts_as_the_gcn_layer():
+    """TypedGCNConv equals Σ_t Â_t H W_t + b (dense, per type, self-loops a type of their own)
+    in outputs and gradients; its blocks add up to the GCN's Â; at its start (one weight matrix
+    copied to every type) it is GCNConv with that matrix."""
+    from pipeline.agents.gcn_dqn import SymmetricGCNConv, TypedGCNConv
+    rng = np.random.default_rng(21)
+    raw = _typed_raw_graph(5, 4, rng)
+    g, dense = prepare(raw, TYPED), _dense_types(raw)
+    n = raw.num_nodes
+    S = g.adj_typed.to_dense()
+    torch.testing.assert_close(g.adj_typed_t.to_dense(), S.T)
+    torch.testing.assert_close(S.view(n, 6, n).sum(1), g.adj_t.to_dense())
+    torch.manual_seed(3)
+    conv = TypedGCNConv(8, 4)
+    plain = SymmetricGCNConv(8, 4, normalize=False)
+    with torch.no_grad():
+        plain.lin.weight.copy_(conv.weight[:, :8])
+        conv.bias.normal_()
+        plain.bias.copy_(conv.bias)
+    x = torch.randn(n, 8)
+    torch.testing.assert_close(conv(x, g), plain(x, g.adj_t))
+    with torch.no_grad():
+        conv.weight.normal_()          # every type its own matrix
+    results = []
+    for f in (lambda xi: conv(xi, g), lambda xi: _dense_typed_layer(conv, dense, xi)):
+        conv.zero_grad()
+        xi = x.clone().requires_grad_(True)
+        out = f(xi)
+        (out ** 2).sum().backward()
+        results.append((out.detach(), xi.grad, conv.weight.grad.clone(), conv.bias.grad.clone()))
+    for a, b in zip(*results):
+        torch.testing.assert_close(a, b)
+    assert not torch.allclose(conv(x, g), plain(x, g.adj_t))
+
+
+def test_typed_graphs_batch_like_pyg_and_the_typed_network_per_graph():
+    """`batch_graphs` offsets the typed blocks as PyG's batching does, and the typed Q-network
+    gives every graph of a batch the Q values it gets alone."""
+    import warnings
+
+    from torch_geometric.data import Batch as PygBatch
+
+    from pipeline.agents.gcn_dqn import batch_graphs
+    rng = np.random.default_rng(22)
+    graphs = [prepare(_typed_raw_graph(int(rng.integers(1, 6)), int(rng.integers(1, 5)), rng),
+                      TYPED) for _ in range(5)]
+    ours = batch_graphs(graphs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        ref = PygBatch.from_data_list(graphs)
+    for key in ("adj_typed", "adj_typed_t"):
+        assert torch.equal(getattr(ours, key).to_dense(), getattr(ref, key).to_dense()), key
+    q = QNetwork(TYPED)
+    with torch.no_grad():
+        out = q(ours)
+        for k, g in enumerate(graphs):
+            torch.testing.assert_close(out[ours.ptr[k]:ours.ptr[k + 1]], q(g))

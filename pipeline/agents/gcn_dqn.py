@@ -20,9 +20,10 @@ from torch_geometric.nn import GCNConv
 from torch_geometric.nn.conv.gcn_conv import gcn_norm
 from torch_geometric.utils import scatter
 
-from pipeline.mapping.graph import ExplorationGraph
+from pipeline.mapping.graph import N_EDGE_TYPES, ExplorationGraph
 
 N_INPUT = 8  # dist, log trace, one-hot type (current, frontier, other), one-hot frontier kind
+SELF_LOOP = N_EDGE_TYPES   # the typed layers' type of the normalised adjacency's self-loops
 
 
 # --------------------------------------------------------------------------------------------------
@@ -56,6 +57,7 @@ class NetParams:
     dist_scale: float
     trace_scale: float
     edge_scale: float
+    conv: str = "gcn"   # "gcn" (the paper's), or "typed": one linear map per edge type
 
 
 def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
@@ -77,9 +79,35 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
         adj_t = torch.sparse_coo_tensor(ei.flip(0), w, (n, n),
                                         check_invariants=False).coalesce().to_sparse_csr()
     # the CSR parts kept beside the matrix: `batch_graphs` concatenates them without accessors
-    return Data(x=x, adj_t=adj_t, crow=adj_t.crow_indices(), col=adj_t.col_indices(),
+    data = Data(x=x, adj_t=adj_t, crow=adj_t.crow_indices(), col=adj_t.col_indices(),
                 val=adj_t.values(), frontier_mask=frontier_mask,
                 action_mask=torch.as_tensor(graph.action_mask, dtype=torch.bool), num_nodes=n)
+    if p.conv == "typed":
+        kind = torch.cat([torch.as_tensor(graph.edge_type, dtype=torch.int64),
+                          torch.full((n,), SELF_LOOP, dtype=torch.int64)])
+        if len(kind) != ei.shape[1]:
+            raise ValueError("gcn_norm was expected to append one self-loop per vertex")
+        _add_typed(data, ei, w, kind, n)
+    return data
+
+
+def _add_typed(data: Data, ei: torch.Tensor, w: torch.Tensor, kind: torch.Tensor,
+               n: int) -> None:
+    """The typed layers' view of the normalised adjacency Â = Σ_t Â_t (Â_t: its entries on
+    edges of type t, t = SELF_LOOP for the self-loops): S, of shape (n T, n), with
+    S[i T + t, j] = Â_t[i, j], so that S @ H, viewed as (n, T d), holds every vertex's
+    aggregate over each edge type side by side; and its transpose, for the backward pass."""
+    types = N_EDGE_TYPES + 1
+    rows = ei[1] * types + kind
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        s = torch.sparse_coo_tensor(torch.stack([rows, ei[0]]), w, (n * types, n),
+                                    check_invariants=False).coalesce().to_sparse_csr()
+        st = torch.sparse_coo_tensor(torch.stack([ei[0], rows]), w, (n, n * types),
+                                     check_invariants=False).coalesce().to_sparse_csr()
+    data.adj_typed, data.adj_typed_t = s, st
+    data.tcrow, data.tcol, data.tval = s.crow_indices(), s.col_indices(), s.values()
+    data.ttcrow, data.ttcol, data.ttval = st.crow_indices(), st.col_indices(), st.values()
 
 
 def batch_graphs(graphs: list[Data]) -> Data:
@@ -88,25 +116,42 @@ def batch_graphs(graphs: list[Data]) -> Data:
     `Batch.from_data_list` builds (a test compares them), written for CSR, where PyG's generic
     collation costs several times more."""
     sizes = torch.tensor([g.num_nodes for g in graphs])
-    nnz = torch.tensor([len(g.val) for g in graphs])
     ptr = torch.zeros(len(graphs) + 1, dtype=torch.long)
     ptr[1:] = torch.cumsum(sizes, 0)
-    nnz_ptr = torch.zeros(len(graphs) + 1, dtype=torch.long)
+    out = Data(x=torch.cat([g.x for g in graphs]),
+               adj_t=_block_diagonal([(g.crow, g.col, g.val) for g in graphs], sizes),
+               frontier_mask=torch.cat([g.frontier_mask for g in graphs]),
+               action_mask=torch.cat([g.action_mask for g in graphs]),
+               batch=torch.repeat_interleave(torch.arange(len(graphs)), sizes), ptr=ptr,
+               num_nodes=int(ptr[-1]))
+    if "adj_typed" in graphs[0]:
+        types = N_EDGE_TYPES + 1
+        out.adj_typed = _block_diagonal([(g.tcrow, g.tcol, g.tval) for g in graphs],
+                                        sizes * types, sizes)
+        out.adj_typed_t = _block_diagonal([(g.ttcrow, g.ttcol, g.ttval) for g in graphs],
+                                          sizes, sizes * types)
+    return out
+
+
+def _block_diagonal(parts: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+                    rows: torch.Tensor, cols: torch.Tensor | None = None) -> torch.Tensor:
+    """CSR matrices, given as (crow, col, values) with `rows` rows and `cols` columns each
+    (square if None), as one block-diagonal CSR matrix."""
+    cols = rows if cols is None else cols
+    nnz = torch.tensor([len(v) for _, _, v in parts])
+    col_ptr = torch.zeros(len(parts) + 1, dtype=torch.long)
+    col_ptr[1:] = torch.cumsum(cols, 0)
+    nnz_ptr = torch.zeros(len(parts) + 1, dtype=torch.long)
     nnz_ptr[1:] = torch.cumsum(nnz, 0)
-    # row pointers: each graph's, without its last entry, shifted by the edges before it
-    crow = torch.cat([g.crow[:-1] for g in graphs] + [nnz_ptr[-1:]])
-    crow[:-1] += torch.repeat_interleave(nnz_ptr[:-1], sizes)
-    col = torch.cat([g.col for g in graphs]) + torch.repeat_interleave(ptr[:-1], nnz)
-    n = int(ptr[-1])
+    # row pointers: each matrix's, without its last entry, shifted by the entries before it
+    crow = torch.cat([c[:-1] for c, _, _ in parts] + [nnz_ptr[-1:]])
+    crow[:-1] += torch.repeat_interleave(nnz_ptr[:-1], rows)
+    col = torch.cat([c for _, c, _ in parts]) + torch.repeat_interleave(col_ptr[:-1], nnz)
+    shape = (int(rows.sum()), int(col_ptr[-1]))
     with warnings.catch_warnings():  # torch flags its CSR layout as beta, once per process
         warnings.simplefilter("ignore", UserWarning)
-        adj = torch.sparse_csr_tensor(crow, col, torch.cat([g.val for g in graphs]), (n, n),
-                                      check_invariants=False)
-    return Data(x=torch.cat([g.x for g in graphs]), adj_t=adj,
-                frontier_mask=torch.cat([g.frontier_mask for g in graphs]),
-                action_mask=torch.cat([g.action_mask for g in graphs]),
-                batch=torch.repeat_interleave(torch.arange(len(graphs)), sizes), ptr=ptr,
-                num_nodes=n)
+        return torch.sparse_csr_tensor(crow, col, torch.cat([v for _, _, v in parts]), shape,
+                                       check_invariants=False)
 
 
 def masked_frontier_q(q: torch.Tensor, batch: Batch | Data) -> tuple[torch.Tensor, torch.Tensor]:
@@ -214,16 +259,54 @@ class SymmetricGCNConv(GCNConv):
         return SymmetricSpMM.apply(adj_t, x)
 
 
+class TransposedSpMM(torch.autograd.Function):
+    """S @ x for a sparse S given with its transpose St: the backward pass is St @ grad (as in
+    `SymmetricSpMM`, no transpose of a CSR matrix at run time)."""
+
+    @staticmethod
+    def forward(ctx, s: torch.Tensor, st: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        ctx.st = st
+        return torch.sparse.mm(s, x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        return None, None, torch.sparse.mm(ctx.st, grad)
+
+
+class TypedGCNConv(nn.Module):
+    """A GCN layer that reads the edge types: out = Σ_t Â_t H W_t + b, Â_t the normalised
+    adjacency's entries on edges of type t (the self-loops a type of their own, `_add_typed`),
+    one weight matrix per type. With every W_t equal it is GCNConv, and it starts so (one Glorot
+    draw copied to every type); training can then weigh, say, pose-landmark edges unlike
+    frontier-pose ones, which the paper's GCN cannot. Computed as [Â_0 H, ..., Â_T H] W with
+    W = [W_0; ...; W_T] stacked: one sparse product, one dense one."""
+
+    def __init__(self, in_channels: int, out_channels: int, types: int = N_EDGE_TYPES + 1):
+        super().__init__()
+        self.types, self.out = types, out_channels
+        w = torch.empty(out_channels, in_channels)
+        nn.init.xavier_uniform_(w)
+        self.weight = nn.Parameter(w.repeat(1, types))       # (out, types * in): [W_0 ... W_T]
+        self.bias = nn.Parameter(torch.zeros(out_channels))
+
+    def forward(self, x: torch.Tensor, data: Data | Batch) -> torch.Tensor:
+        per_type = TransposedSpMM.apply(data.adj_typed, data.adj_typed_t, x)   # (n T, d)
+        return F.linear(per_type.view(len(x), -1), self.weight, self.bias)
+
+
 class QNetwork(nn.Module):
-    """GCNConv layers over the weighted exploration graph, then a linear head: one Q per vertex."""
+    """GCN layers over the weighted exploration graph (GCNConv, or `TypedGCNConv` with
+    `conv="typed"`), then a linear head: one Q per vertex."""
 
     def __init__(self, p: NetParams):
         super().__init__()
         self.p = p
         dims = [N_INPUT] + [p.hidden] * p.layers
         # the symmetric normalisation is done once per graph by `prepare`, so the layers skip it
-        self.convs = nn.ModuleList(SymmetricGCNConv(a, b, normalize=False)
-                                   for a, b in zip(dims[:-1], dims[1:]))
+        self.typed = p.conv == "typed"
+        self.convs = nn.ModuleList(
+            TypedGCNConv(a, b) if self.typed else SymmetricGCNConv(a, b, normalize=False)
+            for a, b in zip(dims[:-1], dims[1:]))
         # every vertex's final embedding is read next to its graph's current-pose embedding, so
         # a frontier's value can depend on the robot's own state however far it hangs
         self.head = nn.Sequential(nn.Linear(2 * p.hidden, p.hidden), nn.ReLU(),
@@ -233,7 +316,7 @@ class QNetwork(nn.Module):
         """Q per vertex of a prepared graph or batch of them (`prepare`)."""
         h = data.x
         for conv in self.convs:
-            h = F.relu(conv(h, data.adj_t))
+            h = F.relu(conv(h, data if self.typed else data.adj_t))
         batch = getattr(data, "batch", None)
         if batch is None:
             batch = torch.zeros(len(h), dtype=torch.long)
