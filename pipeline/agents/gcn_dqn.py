@@ -24,6 +24,7 @@ from pipeline.mapping.graph import N_EDGE_TYPES, ExplorationGraph
 
 N_INPUT = 8  # dist, log trace, one-hot type (current, frontier, other), one-hot frontier kind
 SELF_LOOP = N_EDGE_TYPES   # the typed layers' type of the normalised adjacency's self-loops
+N_TYPES = N_EDGE_TYPES + 1  # the typed layers' blocks: every edge type and the self-loops
 
 
 # --------------------------------------------------------------------------------------------------
@@ -97,13 +98,12 @@ def _add_typed(data: Data, ei: torch.Tensor, w: torch.Tensor, kind: torch.Tensor
     edges of type t, t = SELF_LOOP for the self-loops): S, of shape (n T, n), with
     S[i T + t, j] = Â_t[i, j], so that S @ H, viewed as (n, T d), holds every vertex's
     aggregate over each edge type side by side; and its transpose, for the backward pass."""
-    types = N_EDGE_TYPES + 1
-    rows = ei[1] * types + kind
+    rows = ei[1] * N_TYPES + kind
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        s = torch.sparse_coo_tensor(torch.stack([rows, ei[0]]), w, (n * types, n),
+        s = torch.sparse_coo_tensor(torch.stack([rows, ei[0]]), w, (n * N_TYPES, n),
                                     check_invariants=False).coalesce().to_sparse_csr()
-        st = torch.sparse_coo_tensor(torch.stack([ei[0], rows]), w, (n, n * types),
+        st = torch.sparse_coo_tensor(torch.stack([ei[0], rows]), w, (n, n * N_TYPES),
                                      check_invariants=False).coalesce().to_sparse_csr()
     data.adj_typed, data.adj_typed_t = s, st
     data.tcrow, data.tcol, data.tval = s.crow_indices(), s.col_indices(), s.values()
@@ -125,11 +125,10 @@ def batch_graphs(graphs: list[Data]) -> Data:
                batch=torch.repeat_interleave(torch.arange(len(graphs)), sizes), ptr=ptr,
                num_nodes=int(ptr[-1]))
     if "adj_typed" in graphs[0]:
-        types = N_EDGE_TYPES + 1
         out.adj_typed = _block_diagonal([(g.tcrow, g.tcol, g.tval) for g in graphs],
-                                        sizes * types, sizes)
+                                        sizes * N_TYPES, sizes)
         out.adj_typed_t = _block_diagonal([(g.ttcrow, g.ttcol, g.ttval) for g in graphs],
-                                          sizes, sizes * types)
+                                          sizes, sizes * N_TYPES)
     return out
 
 
@@ -281,7 +280,7 @@ class TypedGCNConv(nn.Module):
     frontier-pose ones, which the paper's GCN cannot. Computed as [Â_0 H, ..., Â_T H] W with
     W = [W_0; ...; W_T] stacked: one sparse product, one dense one."""
 
-    def __init__(self, in_channels: int, out_channels: int, types: int = N_EDGE_TYPES + 1):
+    def __init__(self, in_channels: int, out_channels: int, types: int = N_TYPES):
         super().__init__()
         self.types, self.out = types, out_channels
         w = torch.empty(out_channels, in_channels)
