@@ -43,6 +43,23 @@ def _raw_graph(n_other: int, n_frontier: int, rng, mask=None,
                             action_mask=am, frontier_kind=np.zeros(n_frontier, np.int64))
 
 
+def _dense_adjacency(raw: ExplorationGraph) -> tuple[np.ndarray, np.ndarray]:
+    """Computed from the edge list alone: D^-1/2 (A + 2I) D^-1/2 with A_ij = 1 / (1 + d_ij /
+    edge_scale) on the graph's edges, and each entry's edge type (5 on the diagonal, the
+    self-loops; -1 where there is no edge)."""
+    n = raw.num_nodes
+    A = np.zeros((n, n))
+    types = np.full((n, n), -1)
+    for (i, j), d, t in zip(raw.edge_index.T.tolist(), raw.edge_weight.tolist(),
+                            raw.edge_type.tolist()):
+        A[i, j] = 1.0 / (1.0 + d / NET.edge_scale)
+        types[i, j] = t
+    A += 2 * np.eye(n)
+    types[np.arange(n), np.arange(n)] = 5
+    dinv = 1 / np.sqrt(A.sum(1))
+    return dinv[:, None] * A * dinv[None, :], types
+
+
 def _graph(*args, **kw) -> Data:
     """The network's view (`prepare`) of a star graph."""
     return prepare(_raw_graph(*args, **kw), NET)
@@ -53,13 +70,7 @@ def test_prepared_adjacency_is_the_symmetric_normalised_weighted_adjacency():
     self-loops of weight 2, D^-1/2 (A + 2I) D^-1/2; features as normalise_features gives them."""
     rng = np.random.default_rng(7)
     raw = _raw_graph(3, 4, rng)
-    n = raw.num_nodes
-    A = np.zeros((n, n))
-    for (i, j), d in zip(raw.edge_index.T.tolist(), raw.edge_weight.tolist()):
-        A[i, j] = 1.0 / (1.0 + d / NET.edge_scale)
-    A += 2 * np.eye(n)
-    dinv = 1 / np.sqrt(A.sum(1))
-    expected = dinv[:, None] * A * dinv[None, :]
+    expected, _ = _dense_adjacency(raw)
     g = prepare(raw, NET)
     np.testing.assert_allclose(g.adj_t.to_dense().numpy(), expected, rtol=1e-6)
     np.testing.assert_allclose(g.x.numpy(), normalise_features(
@@ -558,18 +569,8 @@ def _dense_typed_layer(conv, g, h):
 
 
 def _dense_types(raw: ExplorationGraph) -> dict:
-    n = raw.num_nodes
-    A = np.zeros((n, n))
-    types = np.full((n, n), -1)
-    for (i, j), d, t in zip(raw.edge_index.T.tolist(), raw.edge_weight.tolist(),
-                            raw.edge_type.tolist()):
-        A[i, j] = 1.0 / (1.0 + d / NET.edge_scale)
-        types[i, j] = t
-    A += 2 * np.eye(n)
-    types[np.arange(n), np.arange(n)] = 5
-    dinv = 1 / np.sqrt(A.sum(1))
-    return {"adj": torch.tensor(dinv[:, None] * A * dinv[None, :], dtype=torch.float32),
-            "types": torch.tensor(types)}
+    A, types = _dense_adjacency(raw)
+    return {"adj": torch.tensor(A, dtype=torch.float32), "types": torch.tensor(types)}
 
 
 def test_typed_layer_is_a_weight_per_edge_type_and_starts_as_the_gcn_layer():
