@@ -307,6 +307,12 @@ class DQNConfig:
     # planners.nearest_revisit's threshold).
     demonstrator: str = spec("nearest", choices=("nearest", "nearest_revisit"))
     double: bool = True
+    # Proportional prioritised replay (Schaul et al. 2016; off: uniform replay), its priority
+    # exponent alpha and importance-sampling exponent beta (rising to 1 over training): the
+    # paper is silent, these are the original paper's values (docs/training.md).
+    prioritized: bool = False
+    per_alpha: float = spec(0.6, ge=0.0)
+    per_beta: float = spec(0.4, ge=0.0, le=1.0)
     # Ours: the learner's reward scale (logged returns are unscaled); 0.1 failed more often.
     reward_scale: float = spec(0.02, gt=0.0)
 

@@ -630,3 +630,67 @@ def test_typed_graphs_batch_like_pyg_and_the_typed_network_per_graph():
         out = q(ours)
         for k, g in enumerate(graphs):
             torch.testing.assert_close(out[ours.ptr[k]:ours.ptr[k + 1]], q(g))
+
+
+def test_prioritized_replay_draws_by_priority_and_weights_by_importance():
+    """Draw frequencies p_i^alpha / sum p^alpha, importance weights (N P(i))^-beta over their
+    batch maximum, new transitions at the largest priority so far, a round trip of the state."""
+    from pipeline.agents.gcn_dqn import PrioritizedReplay
+    rng = np.random.default_rng(12)
+    g = _graph(1, 2, rng)
+    buf = PrioritizedReplay(4, alpha=0.5, floor=0.0)
+    for r in range(3):
+        buf.add(Transition(g, 0, float(r), None, True, 0.0))
+    buf.update_priorities(np.array([0, 1, 2]), np.array([1.0, -4.0, 9.0]))
+    buf.add(Transition(g, 0, 3.0, None, True, 0.0))             # takes the top priority, 9
+    want = np.sqrt([1.0, 4.0, 9.0, 9.0])
+    want /= want.sum()
+    counts = np.zeros(4)
+    for _ in range(2000):
+        items, idx, w = buf.sample_weighted(8, rng, beta=0.7)
+        assert [t.reward for t in items] == [float(i) for i in idx]
+        np.testing.assert_allclose(w, (4 * want[idx]) ** -0.7 / ((4 * want[idx]) ** -0.7).max())
+        counts += np.bincount(idx, minlength=4)
+    np.testing.assert_allclose(counts / counts.sum(), want, atol=0.01)
+    twin = PrioritizedReplay(4, alpha=0.5)
+    twin.load_state_dict(buf.state_dict())
+    a, b = np.random.default_rng(1), np.random.default_rng(1)
+    assert np.array_equal(buf.sample_weighted(5, a, 1.0)[1], twin.sample_weighted(5, b, 1.0)[1])
+
+
+def test_weighted_update_returns_td_errors_and_unit_weights_are_the_plain_update():
+    """The TD errors the weighted update returns are target - Q(s, a) of the network before the
+    step; with all weights 1 the step is the unweighted one; beta rises linearly to 1."""
+    rng = np.random.default_rng(13)
+    batch = [Transition(_graph(1, 3, rng), int(rng.integers(3)), float(rng.normal()),
+                        _graph(2, 2, rng), False, 0.9) for _ in range(6)]
+    plain = DQN(NET, _params(lr_decay_decisions=100, per_beta=0.4), seed=0)
+    weighted = DQN(NET, _params(), seed=0)
+    with torch.no_grad():
+        before = [float(plain.q(t.state)[t.state.frontier_mask][t.action]) for t in batch]
+        nxt = [float(plain.target(t.next_state)[t.next_state.frontier_mask].max())
+               for t in batch]      # one target net: double DQN's argmax is the same network's
+    want = [t.reward + 0.9 * v - q for t, v, q in zip(batch, nxt, before)]
+    loss_a = plain.update(batch)
+    loss_b, td = weighted.update(batch, weights=np.ones(6))
+    np.testing.assert_allclose(td, want, rtol=1e-5, atol=1e-6)
+    assert loss_a == pytest.approx(loss_b, rel=1e-6)
+    for x, y in zip(plain.q.parameters(), weighted.q.parameters()):
+        torch.testing.assert_close(x, y)
+    np.testing.assert_allclose([plain.per_beta(d) for d in (0, 50, 100, 500)],
+                               [0.4, 0.7, 1.0, 1.0])
+
+
+def test_prioritized_training_is_deterministic_and_resumes_exactly(tmp_path):
+    from pipeline.stages.train import train
+    cfg = load_config("smoke", ["train.decisions=160", "train.checkpoint_every=1",
+                                "train.workers=1", "train.dqn.prioritized=true"])
+    a = train(cfg, tmp_path / "a", progress=False)
+    first = train(cfg, tmp_path / "b", stop_after_rounds=1, progress=False)
+    assert not first.done
+    resumed = train(cfg, tmp_path / "b", progress=False)
+    for x, y in zip(_weights(a), _weights(resumed)):
+        assert torch.equal(x, y)
+    uniform = train(load_config("smoke", ["train.decisions=160", "train.workers=1"]),
+                    tmp_path / "c", progress=False)
+    assert not all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(uniform)))

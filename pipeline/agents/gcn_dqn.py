@@ -404,6 +404,46 @@ class ReplayBuffer:
         self.capacity, self.items, self.pos = d["capacity"], d["items"], d["pos"]
 
 
+class PrioritizedReplay(ReplayBuffer):
+    """Proportional prioritised replay (Schaul et al. 2016): transition i is drawn with
+    probability p_i^alpha / sum_j p_j^alpha, p_i its last absolute TD error plus `floor` (a new
+    transition takes the largest priority so far, so it is replayed at least once soon), and its
+    loss is weighted by the importance-sampling weight (N P(i))^-beta / max over the batch. The
+    draws come from the generator it is given, so runs repeat exactly."""
+
+    def __init__(self, capacity: int, alpha: float, floor: float = 1e-3):
+        super().__init__(capacity)
+        self.alpha, self.floor = alpha, floor
+        self.scaled = np.zeros(capacity)   # p_i^alpha
+        self.top = 1.0                      # the largest priority so far
+
+    def add(self, t: Transition) -> None:
+        self.scaled[self.pos] = self.top ** self.alpha
+        super().add(t)
+
+    def sample_weighted(self, n: int, rng: np.random.Generator, beta: float
+                        ) -> tuple[list[Transition], np.ndarray, np.ndarray]:
+        """(transitions, their slots, their importance-sampling weights)."""
+        scaled = self.scaled[:len(self.items)]
+        prob = scaled / scaled.sum()
+        idx = rng.choice(len(self.items), size=n, p=prob)
+        w = (len(self.items) * prob[idx]) ** -beta
+        return [self.items[i] for i in idx], idx, w / w.max()
+
+    def update_priorities(self, idx: np.ndarray, td: np.ndarray) -> None:
+        """Priorities of the slots `idx` (a slot drawn twice keeps its last error)."""
+        p = np.abs(td) + self.floor
+        self.scaled[idx] = p ** self.alpha
+        self.top = max(self.top, float(p.max()))
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "scaled": self.scaled.copy(), "top": self.top}
+
+    def load_state_dict(self, d: dict) -> None:
+        super().load_state_dict(d)
+        self.scaled, self.top = d["scaled"].copy(), d["top"]
+
+
 @dataclass(frozen=True)
 class DQNParams:
     lr: float
@@ -425,6 +465,9 @@ class DQNParams:
     discount: str = "decision"      # gamma per "decision" or per simulation "step"
     margin_weight: float = 0.0      # weight of the large-margin loss on the guide's actions
     margin: float = 0.1             # its margin, in the learner's (scaled) reward units
+    prioritized: bool = False       # proportional prioritised replay (`PrioritizedReplay`)
+    per_alpha: float = 0.6          # its priority exponent
+    per_beta: float = 0.4           # its importance-sampling exponent, rising to 1 over training
 
 
 class DQN:
@@ -459,7 +502,17 @@ class DQN:
         a, _ = greedy_actions(self.q(state), state)
         return int(a[0])
 
-    def update(self, batch: list[Transition], lr: float | None = None) -> float:
+    def per_beta(self, decisions: int) -> float:
+        """Prioritised replay's importance-sampling exponent: per_beta rising linearly to 1
+        over the training decisions (lr_decay_decisions, the whole run)."""
+        frac = min(1.0, decisions / max(1, self.p.lr_decay_decisions))
+        return self.p.per_beta + frac * (1.0 - self.p.per_beta)
+
+    def update(self, batch: list[Transition], lr: float | None = None,
+               weights: np.ndarray | None = None) -> float | tuple[float, np.ndarray]:
+        """One gradient step on `batch`; the loss. With importance-sampling `weights`
+        (prioritised replay) the TD loss is their weighted mean and the return value is
+        (loss, the batch's TD errors) for the new priorities."""
         if lr is not None:
             for group in self.opt.param_groups:
                 group["lr"] = lr
@@ -478,7 +531,12 @@ class DQN:
                                          self.target(nxt), gamma[idx], self.p.double)
         qf, gid = masked_frontier_q(self.q(states), states)
         first = frontier_offsets(gid, len(batch))
-        loss = F.smooth_l1_loss(qf[first + action], target)
+        q_taken = qf[first + action]
+        if weights is None:
+            loss = F.smooth_l1_loss(q_taken, target)
+        else:
+            per_item = F.smooth_l1_loss(q_taken, target, reduction="none")
+            loss = (torch.as_tensor(weights, dtype=torch.float32) * per_item).mean()
         if self.p.margin_weight > 0:
             expert = torch.tensor([t.guide for t in batch])
             shown = expert >= 0
@@ -493,6 +551,8 @@ class DQN:
         self.updates += 1
         if self.updates % self.p.target_every == 0:
             self.target.load_state_dict(self.q.state_dict())
+        if weights is not None:
+            return float(loss.detach()), (target - q_taken.detach()).numpy().astype(np.float64)
         return float(loss.detach())
 
     def state_dict(self) -> dict:

@@ -28,8 +28,9 @@ from scipy.stats import bootstrap
 
 from pipeline import methods
 from pipeline.agents.baselines import NearestFrontier, RandomFrontier
-from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, QNetwork, ReplayBuffer,
-                                     Transition, epsilon_greedy, greedy_actions, prepare)
+from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, PrioritizedReplay,
+                                     QNetwork, ReplayBuffer, Transition, epsilon_greedy,
+                                     greedy_actions, prepare)
 from pipeline.config import Config, params_from
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
@@ -176,7 +177,8 @@ class Trainer:
         self.demonstrator = demonstrator_policy(cfg)   # labels stored states (margin loss)
         self.reward_scale = cfg.train.dqn.reward_scale
         self.dqn = DQN(net_params(cfg), self.p, seed=seed)
-        self.buffer = ReplayBuffer(self.p.buffer_size)
+        self.buffer = PrioritizedReplay(self.p.buffer_size, self.p.per_alpha) \
+            if self.p.prioritized else ReplayBuffer(self.p.buffer_size)
         self.rng = np.random.default_rng([seed, 1])  # minibatches
         self.episode = 0          # episodes absorbed
         self.decisions = 0        # decisions absorbed
@@ -240,8 +242,15 @@ class Trainer:
         for d in range(self.learned_to + 1, self.decisions + 1):
             if d % p.train_every == 0 and d >= max(p.learning_starts, p.batch_size) and \
                     len(self.buffer) >= p.batch_size:
-                losses.append(self.dqn.update(self.buffer.sample(p.batch_size, self.rng),
-                                              lr=self.dqn.lr(d)))
+                if p.prioritized:
+                    batch, idx, w = self.buffer.sample_weighted(p.batch_size, self.rng,
+                                                                self.dqn.per_beta(d))
+                    loss, td = self.dqn.update(batch, lr=self.dqn.lr(d), weights=w)
+                    self.buffer.update_priorities(idx, td)
+                else:
+                    loss = self.dqn.update(self.buffer.sample(p.batch_size, self.rng),
+                                           lr=self.dqn.lr(d))
+                losses.append(loss)
         self.learned_to = self.decisions
         for row in self.log[first_row:]:
             row.update(updates=self.dqn.updates, lr=self.dqn.lr(self.decisions),

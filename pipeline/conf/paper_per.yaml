@@ -1,0 +1,16 @@
+# The paper config with proportional prioritised replay (train.dqn.prioritized: the TD loss of a
+# transition drawn by its last TD error, importance-weighted; pipeline/agents/gcn_dqn.py,
+# PrioritizedReplay), a lever screened for the paper's claim (docs/training.md, "Prioritised
+# replay"): the rare sigma_max failures and their -100 are replayed more often than uniformly.
+base: paper
+train:
+  # one training seed: a screen of the lever (the paper config ships three)
+  seeds: [0]
+  dqn:
+    prioritized: true
+evaluate:
+  # the ablation pairs these learned rows with the paper config's episodes (same maps and
+  # episode seeds), so the baselines and sweeps are not run again
+  methods: [learned]
+  sweeps: []
+  map_sets: []
