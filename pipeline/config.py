@@ -270,6 +270,9 @@ class NetConfig:
     edge_scale: float = spec(5.0, gt=0.0)
     # The paper's GCN ("gcn"), or "typed": one weight matrix per edge type (docs/training.md).
     conv: str = spec("gcn", choices=("gcn", "typed"))
+    # The paper's one Q per vertex ("q"), or "dueling": a graph value V from the current-pose
+    # and mean embeddings plus per-vertex advantages, centred on the allowed frontiers.
+    head: str = spec("q", choices=("q", "dueling"))
 
 
 @dataclass

@@ -157,10 +157,11 @@ def _params(**kw) -> DQNParams:
     return DQNParams(**{**base, **kw})
 
 
-def test_learns_a_task_with_a_known_right_frontier():
+@pytest.mark.parametrize("head", ["q", "dueling"])
+def test_learns_a_task_with_a_known_right_frontier(head):
     """One frontier always pays 1, the others 0 (one-step episodes): within a few hundred
-    updates the greedy policy picks it on fresh graphs."""
-    agent = DQN(NET, _params(lr=3e-3, gamma=0.0, batch_size=32, buffer_size=2000), seed=0)
+    updates the greedy policy picks it on fresh graphs (either head)."""
+    agent = DQN(dataclasses.replace(NET, head=head), _params(lr=3e-3, gamma=0.0, batch_size=32, buffer_size=2000), seed=0)
     rng = np.random.default_rng(3)
     from pipeline.agents.gcn_dqn import ReplayBuffer
     buf = ReplayBuffer(2000)
@@ -694,3 +695,32 @@ def test_prioritized_training_is_deterministic_and_resumes_exactly(tmp_path):
     uniform = train(load_config("smoke", ["train.decisions=160", "train.workers=1"]),
                     tmp_path / "c", progress=False)
     assert not all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(uniform)))
+
+
+def test_dueling_head_is_value_plus_advantage_centred_on_the_allowed_frontiers():
+    """Per graph: Q - V = A - mean of A over the allowed frontiers, so the allowed frontiers'
+    mean Q is V; the batch gives each graph's own Q; the default head has no value branch."""
+    from pipeline.agents.gcn_dqn import batch_graphs
+    torch.manual_seed(0)
+    net = QNetwork(dataclasses.replace(NET, head="dueling"))
+    assert QNetwork(NET).value is None
+    rng = np.random.default_rng(14)
+    graphs = [_graph(2, 4, rng, mask=[True, False, True, True]), _graph(1, 3, rng),
+              _graph(3, 2, rng, mask=[False, True])]
+    with torch.no_grad():
+        batched = net(batch_graphs(graphs))
+        start = 0
+        for g in graphs:
+            q = net(g)
+            torch.testing.assert_close(batched[start:start + g.num_nodes], q)
+            start += g.num_nodes
+            # the pieces, computed apart from `dueling_q`
+            h = g.x
+            for conv in net.convs:
+                h = torch.relu(conv(h, g.adj_t))
+            adv = net.head(torch.cat([h, h[:1].expand(len(h), -1)], 1)).squeeze(-1)
+            v = net.value(torch.cat([h[:1], h.mean(0, keepdim=True)], 1)).squeeze()
+            allowed = torch.zeros(g.num_nodes, dtype=torch.bool)
+            allowed[g.frontier_mask] = g.action_mask
+            torch.testing.assert_close(q, v + adv - adv[allowed].mean())
+            torch.testing.assert_close(q[allowed].mean(), v)

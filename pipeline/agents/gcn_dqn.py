@@ -59,6 +59,7 @@ class NetParams:
     trace_scale: float
     edge_scale: float
     conv: str = "gcn"   # "gcn" (the paper's), or "typed": one linear map per edge type
+    head: str = "q"     # "q" (one Q per vertex), or "dueling": V(graph) + A(vertex) - mean A
 
 
 def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
@@ -198,6 +199,28 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_online: to
     return reward + gamma * (1.0 - terminated) * value
 
 
+def allowed_vertices(data: Batch | Data) -> torch.Tensor:
+    """Vertex mask of the frontiers the action mask allows."""
+    allowed = torch.zeros(len(data.frontier_mask), dtype=torch.bool)
+    allowed[data.frontier_mask] = data.action_mask
+    return allowed
+
+
+def _graph_mean(h: torch.Tensor, batch: torch.Tensor, n_graphs: int) -> torch.Tensor:
+    return scatter(h, batch, dim=0, dim_size=n_graphs, reduce="mean")
+
+
+def dueling_q(advantage: torch.Tensor, value: torch.Tensor, data: Batch | Data,
+              batch: torch.Tensor) -> torch.Tensor:
+    """Q = V(graph) + A(vertex) - the mean of A over the graph's allowed frontiers (the
+    dueling aggregation over the actions there are; a graph without one keeps A + V)."""
+    allowed = allowed_vertices(data).to(advantage.dtype)
+    n_graphs = len(value)
+    total = scatter(advantage * allowed, batch, dim=0, dim_size=n_graphs, reduce="sum")
+    count = scatter(allowed, batch, dim=0, dim_size=n_graphs, reduce="sum").clamp(min=1.0)
+    return value[batch] + advantage - (total / count)[batch]
+
+
 def large_margin_loss(qf: torch.Tensor, gid: torch.Tensor, first: torch.Tensor,
                       expert: torch.Tensor, margin: float) -> torch.Tensor:
     """DQN-from-demonstrations' supervised term, per graph: max_a [Q(a) + margin * (a != a_E)]
@@ -310,6 +333,10 @@ class QNetwork(nn.Module):
         # a frontier's value can depend on the robot's own state however far it hangs
         self.head = nn.Sequential(nn.Linear(2 * p.hidden, p.hidden), nn.ReLU(),
                                   nn.Linear(p.hidden, 1))
+        # dueling (Wang et al. 2016): `head` gives the advantages, `value` the graph's value
+        # from its current-pose embedding and the mean of every vertex's
+        self.value = nn.Sequential(nn.Linear(2 * p.hidden, p.hidden), nn.ReLU(),
+                                   nn.Linear(p.hidden, 1)) if p.head == "dueling" else None
 
     def forward(self, data: Data | Batch) -> torch.Tensor:
         """Q per vertex of a prepared graph or batch of them (`prepare`)."""
@@ -321,7 +348,11 @@ class QNetwork(nn.Module):
             batch = torch.zeros(len(h), dtype=torch.long)
         ptr = getattr(data, "ptr", None)
         first = ptr[:-1] if ptr is not None else torch.zeros(1, dtype=torch.long)
-        return self.head(torch.cat([h, h[first][batch]], 1)).squeeze(-1)
+        out = self.head(torch.cat([h, h[first][batch]], 1)).squeeze(-1)
+        if self.value is None:
+            return out
+        return dueling_q(out, self.value(torch.cat([h[first], _graph_mean(h, batch, len(first))],
+                                                   1)).squeeze(-1), data, batch)
 
 
 # --------------------------------------------------------------------------------------------------

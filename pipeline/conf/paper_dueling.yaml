@@ -1,0 +1,17 @@
+# The paper config with a dueling head (train.net.head: dueling; pipeline/agents/gcn_dqn.py,
+# dueling_q): Q = V(graph) + A(vertex) - the mean A over the allowed frontiers, V read from the
+# current-pose and mean vertex embeddings, a lever screened for the paper's claim
+# (docs/training.md, "Dueling heads"): every transition trains the state's value, not only the
+# taken frontier's.
+base: paper
+train:
+  # one training seed: a screen of the lever (the paper config ships three)
+  seeds: [0]
+  net:
+    head: dueling
+evaluate:
+  # the ablation pairs these learned rows with the paper config's episodes (same maps and
+  # episode seeds), so the baselines and sweeps are not run again
+  methods: [learned]
+  sweeps: []
+  map_sets: []
