@@ -115,21 +115,23 @@ def batch_graphs(graphs: list[Data]) -> Data:
     """Prepared graphs as one disjoint graph: features stacked, adjacencies block-diagonal in
     CSR, `batch` (graph id per vertex) and `ptr` (first vertex per graph): what PyG's
     `Batch.from_data_list` builds (a test compares them), written for CSR, where PyG's generic
-    collation costs several times more."""
-    sizes = torch.tensor([g.num_nodes for g in graphs])
+    collation costs several times more. Each graph's fields are read once, as a dict
+    (`Data.to_dict`): PyG's attribute access costs ~1 us a field, most of the collation here."""
+    fields = [g.to_dict() for g in graphs]
+    sizes = torch.tensor([f["num_nodes"] for f in fields])
     ptr = torch.zeros(len(graphs) + 1, dtype=torch.long)
     ptr[1:] = torch.cumsum(sizes, 0)
-    out = Data(x=torch.cat([g.x for g in graphs]),
-               adj_t=_block_diagonal([(g.crow, g.col, g.val) for g in graphs], sizes),
-               frontier_mask=torch.cat([g.frontier_mask for g in graphs]),
-               action_mask=torch.cat([g.action_mask for g in graphs]),
+    out = Data(x=torch.cat([f["x"] for f in fields]),
+               adj_t=_block_diagonal([(f["crow"], f["col"], f["val"]) for f in fields], sizes),
+               frontier_mask=torch.cat([f["frontier_mask"] for f in fields]),
+               action_mask=torch.cat([f["action_mask"] for f in fields]),
                batch=torch.repeat_interleave(torch.arange(len(graphs)), sizes), ptr=ptr,
                num_nodes=int(ptr[-1]))
-    if "adj_typed" in graphs[0]:
-        out.adj_typed = _block_diagonal([(g.tcrow, g.tcol, g.tval) for g in graphs],
+    if "adj_typed" in fields[0]:
+        out.adj_typed = _block_diagonal([(f["tcrow"], f["tcol"], f["tval"]) for f in fields],
                                         sizes * N_TYPES, sizes)
-        out.adj_typed_t = _block_diagonal([(g.ttcrow, g.ttcol, g.ttval) for g in graphs],
-                                          sizes, sizes * N_TYPES)
+        out.adj_typed_t = _block_diagonal([(f["ttcrow"], f["ttcol"], f["ttval"])
+                                           for f in fields], sizes, sizes * N_TYPES)
     return out
 
 
