@@ -337,6 +337,12 @@ class TrainConfig:
     scheduler: str = ""
     # Training map k: SeedSequence([map_base_seed, k]), disjoint from the evaluation maps.
     map_base_seed: int = spec(777_000, ge=0)
+    # A curriculum (ours; 0: none): the rounds that start before this many decisions collect on
+    # training maps of curriculum_size m with curriculum_landmarks landmarks (by default the
+    # 40 m map set's, at the paper's density), the later rounds on the maps section's.
+    curriculum_decisions: int = spec(0, ge=0)
+    curriculum_size: float = spec(40.0, ge=1.0, le=10_000.0)
+    curriculum_landmarks: int = spec(5, ge=0, le=100_000)
     # Held-out maps x episodes for the learning evidence; 5 seeds narrow the interval ~sqrt(5).
     heldout_maps: int = spec(20, ge=1)
     heldout_seeds: int = spec(5, ge=1)
@@ -668,6 +674,10 @@ def _check_consistency(cfg: Config) -> None:
                           f"(train.heldout_base_seed), validation (select.validation_base_seed) "
                           f"and evaluation (maps.base_seed) maps must come from different base "
                           f"seeds")
+    cells = t.curriculum_size / cfg.sim.mapping.cell
+    if t.curriculum_decisions and abs(cells - round(cells)) > 1e-9:
+        raise ConfigError(f"train.curriculum_size = {t.curriculum_size}: must be a multiple of "
+                          f"sim.mapping.cell = {cfg.sim.mapping.cell}")
     if abs(m.size / cfg.sim.mapping.cell - round(m.size / cfg.sim.mapping.cell)) > 1e-9:
         raise ConfigError(f"sim.mapping.cell = {cfg.sim.mapping.cell}: must divide maps.size "
                           f"= {m.size}")

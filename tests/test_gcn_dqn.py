@@ -724,3 +724,24 @@ def test_dueling_head_is_value_plus_advantage_centred_on_the_allowed_frontiers()
             allowed[g.frontier_mask] = g.action_mask
             torch.testing.assert_close(q, v + adv - adv[allowed].mean())
             torch.testing.assert_close(q[allowed].mean(), v)
+
+
+def test_curriculum_rounds_collect_on_small_maps_until_their_decisions(tmp_path):
+    """Rounds that start before train.curriculum_decisions run on curriculum_size maps with
+    curriculum_landmarks landmarks, later ones on the maps section's; training runs through the
+    switch, and without a curriculum the tasks carry the config as it is."""
+    from pipeline.agents.training import Trainer, training_world
+    from pipeline.stages.train import train
+    cfg = load_config("smoke", ["train.decisions=120", "train.workers=1",
+                                "train.curriculum_decisions=40", "train.curriculum_size=24",
+                                "train.curriculum_landmarks=2"])
+    tr = Trainer(cfg, 0)
+    small = tr.round_tasks()
+    world = training_world(small[0].cfg, small[0].episode)
+    assert small[0].cfg.maps.size == 24.0 and len(world.landmarks) == 2
+    tr.decisions = 40
+    assert tr.round_tasks()[0].cfg.maps == cfg.maps
+    plain = Trainer(load_config("smoke"), 0)
+    assert plain.round_tasks()[0].cfg is plain.cfg
+    done = train(cfg, tmp_path / "c", progress=False)
+    assert done.decisions >= 120 and done.dqn.updates > 0

@@ -66,6 +66,14 @@ def training_world(cfg: Config, k: int, base_seed: int | None = None):
     return generate_map(maps, k)
 
 
+def curriculum_config(cfg: Config) -> Config:
+    """The config of a curriculum round: training maps of train.curriculum_size m with
+    train.curriculum_landmarks landmarks (map k still seeded by [map_base_seed, k])."""
+    t = cfg.train
+    return dataclasses.replace(cfg, maps=dataclasses.replace(
+        cfg.maps, size=t.curriculum_size, landmarks=t.curriculum_landmarks))
+
+
 def transition_discount(p: DQNParams, steps: int) -> float:
     """The discount of one decision's transition: gamma, or gamma^steps when gamma is per
     simulation step."""
@@ -191,10 +199,13 @@ class Trainer:
         return self.decisions >= self.cfg.train.decisions
 
     def round_tasks(self) -> list[ActorTask]:
-        """The next round's episodes, collected with the published weights."""
+        """The next round's episodes, collected with the published weights (on the
+        curriculum's maps while it lasts, `curriculum_config`)."""
         eps = self.dqn.epsilon(self.decisions)
         k = self.cfg.train.episodes_per_round
-        return [ActorTask(self.cfg, self.seed, self.episode + i, eps, self.published)
+        cfg = curriculum_config(self.cfg) \
+            if self.decisions < self.cfg.train.curriculum_decisions else self.cfg
+        return [ActorTask(cfg, self.seed, self.episode + i, eps, self.published)
                 for i in range(k)]
 
     def absorb(self, results: list[EpisodeData]) -> None:

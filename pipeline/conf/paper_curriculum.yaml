@@ -1,0 +1,19 @@
+# The paper config with a curriculum from small maps (train.curriculum_decisions: the rounds
+# that start in the first 8 000 of the 40 000 decisions collect on 40 m x 40 m training maps
+# with 5 landmarks, the 40 m map set's density; pipeline/agents/training.py,
+# curriculum_config), a lever screened for the paper's claim (docs/training.md, "A curriculum
+# from small maps"): short episodes first, where the goal and the sigma_max failures come
+# within a few decisions.
+base: paper
+train:
+  # one training seed: a screen of the lever (the paper config ships three)
+  seeds: [0]
+  curriculum_decisions: 8000
+  curriculum_size: 40.0
+  curriculum_landmarks: 5
+evaluate:
+  # the ablation pairs these learned rows with the paper config's episodes (same maps and
+  # episode seeds), so the baselines and sweeps are not run again
+  methods: [learned]
+  sweeps: []
+  map_sets: []
