@@ -5,8 +5,8 @@
 # taken frontier's.
 base: paper
 train:
-  # one training seed: a screen of the lever (the paper config ships three)
-  seeds: [0]
+  # three training seeds, as the paper config (seed 0 screened first, docs/training.md)
+  seeds: [0, 1, 2]
   net:
     head: dueling
 evaluate:
