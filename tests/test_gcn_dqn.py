@@ -660,8 +660,8 @@ def test_prioritized_replay_draws_by_priority_and_weights_by_importance():
 
 
 def test_weighted_update_returns_td_errors_and_unit_weights_are_the_plain_update():
-    """The TD errors the weighted update returns are target - Q(s, a) of the network before the
-    step; with all weights 1 the step is the unweighted one; beta rises linearly to 1."""
+    """The TD errors an update returns are target - Q(s, a) of the network before the step;
+    with all weights 1 the step is the unweighted one; beta rises linearly to 1."""
     rng = np.random.default_rng(13)
     batch = [Transition(_graph(1, 3, rng), int(rng.integers(3)), float(rng.normal()),
                         _graph(2, 2, rng), False, 0.9) for _ in range(6)]
@@ -672,9 +672,10 @@ def test_weighted_update_returns_td_errors_and_unit_weights_are_the_plain_update
         nxt = [float(plain.target(t.next_state)[t.next_state.frontier_mask].max())
                for t in batch]      # one target net: double DQN's argmax is the same network's
     want = [t.reward + 0.9 * v - q for t, v, q in zip(batch, nxt, before)]
-    loss_a = plain.update(batch)
+    loss_a, td_a = plain.update(batch)
     loss_b, td = weighted.update(batch, weights=np.ones(6))
     np.testing.assert_allclose(td, want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(td_a, td)
     assert loss_a == pytest.approx(loss_b, rel=1e-6)
     for x, y in zip(plain.q.parameters(), weighted.q.parameters()):
         torch.testing.assert_close(x, y)

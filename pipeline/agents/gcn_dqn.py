@@ -542,10 +542,10 @@ class DQN:
         return self.p.per_beta + frac * (1.0 - self.p.per_beta)
 
     def update(self, batch: list[Transition], lr: float | None = None,
-               weights: np.ndarray | None = None) -> float | tuple[float, np.ndarray]:
-        """One gradient step on `batch`; the loss. With importance-sampling `weights`
-        (prioritised replay) the TD loss is their weighted mean and the return value is
-        (loss, the batch's TD errors) for the new priorities."""
+               weights: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        """One gradient step on `batch`: (the loss, the batch's TD errors target - Q(s, a)
+        before the step, prioritised replay's new priorities). With importance-sampling
+        `weights` the TD loss is their weighted mean."""
         if lr is not None:
             for group in self.opt.param_groups:
                 group["lr"] = lr
@@ -584,9 +584,7 @@ class DQN:
         self.updates += 1
         if self.updates % self.p.target_every == 0:
             self.target.load_state_dict(self.q.state_dict())
-        if weights is not None:
-            return float(loss.detach()), (target - q_taken.detach()).numpy().astype(np.float64)
-        return float(loss.detach())
+        return float(loss.detach()), (target - q_taken.detach()).numpy().astype(np.float64)
 
     def state_dict(self) -> dict:
         return {"q": self.q.state_dict(), "target": self.target.state_dict(),

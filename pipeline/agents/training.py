@@ -256,11 +256,11 @@ class Trainer:
                 if p.prioritized:
                     batch, idx, w = self.buffer.sample_weighted(p.batch_size, self.rng,
                                                                 self.dqn.per_beta(d))
-                    loss, td = self.dqn.update(batch, lr=self.dqn.lr(d), weights=w)
-                    self.buffer.update_priorities(idx, td)
                 else:
-                    loss = self.dqn.update(self.buffer.sample(p.batch_size, self.rng),
-                                           lr=self.dqn.lr(d))
+                    batch, w = self.buffer.sample(p.batch_size, self.rng), None
+                loss, td = self.dqn.update(batch, lr=self.dqn.lr(d), weights=w)
+                if p.prioritized:
+                    self.buffer.update_priorities(idx, td)
                 losses.append(loss)
         self.learned_to = self.decisions
         for row in self.log[first_row:]:
