@@ -1,7 +1,8 @@
-# The paper config with proportional prioritised replay (train.dqn.prioritized: the TD loss of a
-# transition drawn by its last TD error, importance-weighted; pipeline/agents/gcn_dqn.py,
-# PrioritizedReplay), a lever screened for the paper's claim (docs/training.md, "Prioritised
-# replay"): the rare sigma_max failures and their -100 are replayed more often than uniformly.
+# The paper config with proportional prioritised replay (train.dqn.prioritized: a transition is
+# drawn by its last TD error and its loss importance-weighted; pipeline/agents/gcn_dqn.py,
+# PrioritizedReplay), so that the rare sigma_max failures and their -100 are replayed more often.
+# A lever screened for the paper's claim, one seed (docs/training.md, "Prioritised replay, a
+# dueling head, a curriculum from small maps").
 base: paper
 train:
   # one training seed: a screen of the lever (the paper config ships three)
