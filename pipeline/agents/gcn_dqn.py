@@ -235,6 +235,13 @@ def large_margin_loss(qf: torch.Tensor, gid: torch.Tensor, first: torch.Tensor,
     return best - qf[rows]
 
 
+def linear_schedule(start: float, end: float, step: int, steps: int) -> float:
+    """start at step 0, end from `steps` on, linear in between (epsilon, prioritised replay's
+    beta)."""
+    frac = min(1.0, step / max(1, steps))
+    return start + frac * (end - start)
+
+
 @torch.no_grad()
 def epsilon_greedy(q: nn.Module, state: Data, eps: float, rng: np.random.Generator,
                    explore_guide: float = 0.0, guide: int | None = None) -> int:
@@ -518,8 +525,8 @@ class DQN:
         self.updates = 0
 
     def epsilon(self, decisions: int) -> float:
-        frac = min(1.0, decisions / max(1, self.p.eps_decay_decisions))
-        return self.p.eps_start + frac * (self.p.eps_end - self.p.eps_start)
+        return linear_schedule(self.p.eps_start, self.p.eps_end, decisions,
+                               self.p.eps_decay_decisions)
 
     def lr(self, decisions: int) -> float:
         frac = min(1.0, decisions / max(1, self.p.lr_decay_decisions))
@@ -538,8 +545,7 @@ class DQN:
     def per_beta(self, decisions: int) -> float:
         """Prioritised replay's importance-sampling exponent: per_beta rising linearly to 1
         over the training decisions (lr_decay_decisions, the whole run)."""
-        frac = min(1.0, decisions / max(1, self.p.lr_decay_decisions))
-        return self.p.per_beta + frac * (1.0 - self.p.per_beta)
+        return linear_schedule(self.p.per_beta, 1.0, decisions, self.p.lr_decay_decisions)
 
     def update(self, batch: list[Transition], lr: float | None = None,
                weights: np.ndarray | None = None) -> tuple[float, np.ndarray]:
