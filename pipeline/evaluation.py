@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from pipeline import methods
+from pipeline.agents.baselines import nearest_exploration
 from pipeline.agents.gcn_dqn import NetParams
 from pipeline.agents.training import episode_error, load_q
 from pipeline.config import CommSetting, Config, NoiseSetting, SimConfig
@@ -147,7 +148,10 @@ def run_task(task: EvalTask, policy_factory=make_policy) -> tuple[dict, list[dic
         torch.set_num_threads(1)
         policy = policy_factory(task)
         env = TeamEnv(task.world, _sim_for(task))
-        s = run_episode(env, policy, seed=task.episode_seed, rp=task.reward, keep_records=True)
+        nearest: list[bool] = []   # per decision: the choice nearest frontier makes there too
+        s = run_episode(env, policy, seed=task.episode_seed, rp=task.reward, keep_records=True,
+                        on_decision=lambda _env, obs, action, _k: nearest.append(
+                            action == nearest_exploration(obs.frontiers, obs.pose)))
     except Exception as err:  # recorded, never raised: a failed episode is a row, not a gap
         last = traceback.extract_tb(err.__traceback__)[-1]
         row.update({"why": f"{episode_error(err)} "
@@ -163,7 +167,8 @@ def run_task(task: EvalTask, policy_factory=make_policy) -> tuple[dict, list[dic
         "return_mean": float(s.returns.mean()),
         "decision_ms": float(np.mean(dec_ms)) if dec_ms else float("nan"),
     })
-    records = [{"episode_id": eid, "method": task.method, **r} for r in s.records]
+    records = [{"episode_id": eid, "method": task.method, **r, "nearest_choice": same}
+               for r, same in zip(s.records, nearest, strict=True)]
     return row, records
 
 

@@ -251,3 +251,14 @@ def test_one_and_two_workers_and_dask_agree(tasks):
         dask = _summarise(DaskExecutor(client).map(run_task, sub))
     pd.testing.assert_frame_equal(one[0], dask[0])
     pd.testing.assert_frame_equal(one[1], dask[1])
+
+
+def test_decisions_say_whether_nearest_frontier_would_choose_the_same(tasks):
+    """`nearest_choice` compares each decision with nearest frontier's on the same observation:
+    always true for nearest itself, false somewhere for random frontier."""
+    def decisions_of(method):
+        task = next(t for t in tasks if t.method == method)
+        return pd.DataFrame(run_task(task)[1])
+    near, rand = decisions_of("nearest"), decisions_of("random")
+    assert len(near) and near["nearest_choice"].all()
+    assert len(rand) and not rand["nearest_choice"].all()
