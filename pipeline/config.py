@@ -305,6 +305,9 @@ class DQNConfig:
     # frontier of every stored state; `margin` in the learner's scaled reward units.
     margin_weight: float = spec(0.0, ge=0.0)
     margin: float = spec(0.1, ge=0.0)
+    # Ours: the margin loss's weight falls linearly to margin_weight * this over training
+    # (1 = constant, the paper config); 0 hands the late updates to the TD loss alone.
+    margin_end_fraction: float = spec(1.0, ge=0.0, le=1.0)
     # Whose choices the guided exploration and the margin loss follow: "nearest" frontier, or
     # "nearest_revisit" (nearest, but revisiting a landmark while the robot is uncertain, with
     # planners.nearest_revisit's threshold).

@@ -446,6 +446,32 @@ def test_margin_loss_alone_teaches_the_guide_and_n_step_keeps_the_guide():
     assert [t.guide for t in merged] == [1]
 
 
+def test_margin_weight_falls_linearly_and_weighs_the_update():
+    """margin_end_fraction: the weight falls linearly to margin_weight * fraction over the
+    training decisions (1: constant); an update at weight 0 is the TD loss's update alone, and
+    at the params' weight it is the update without the argument, bit for bit."""
+    sched = DQN(NET, _params(margin_weight=0.2, margin_end_fraction=0.25,
+                             lr_decay_decisions=100), seed=0)
+    np.testing.assert_allclose([sched.margin_weight(d) for d in (0, 50, 100, 400)],
+                               [0.2, 0.125, 0.05, 0.05])
+    assert DQN(NET, _params(margin_weight=0.1), seed=0).margin_weight(10 ** 6) == 0.1
+    rng = np.random.default_rng(8)
+    batch = [Transition(_graph(1, 3, rng), 0, 1.0, None, True, 0.9, guide=2) for _ in range(8)]
+
+    def weights_after(margin_weight, param, **kw):
+        agent = DQN(NET, _params(margin_weight=param, margin=0.5), seed=0)
+        for _ in range(3):
+            agent.update(batch, **({"margin_weight": margin_weight} if kw.get("given", True)
+                                   else {}))
+        return [t.detach().clone() for t in agent.q.parameters()]
+
+    def same(a, b):
+        return all(torch.equal(x, y) for x, y in zip(a, b))
+    assert same(weights_after(0.0, 0.3), weights_after(None, 0.0, given=False))
+    assert same(weights_after(0.3, 0.3), weights_after(None, 0.3, given=False))
+    assert not same(weights_after(0.3, 0.3), weights_after(0.0, 0.3))
+
+
 def test_nearest_in_graph_is_the_nearest_frontier_policy(paper_cfg, paper_world):
     """The demonstrator read from the graph alone chooses what `NearestFrontier` chooses from
     the observation, at every decision of an episode (the same frontiers, mask and pose)."""

@@ -505,6 +505,7 @@ class DQNParams:
     discount: str = "decision"      # gamma per "decision" or per simulation "step"
     margin_weight: float = 0.0      # weight of the large-margin loss on the guide's actions
     margin: float = 0.1             # its margin, in the learner's (scaled) reward units
+    margin_end_fraction: float = 1.0    # its weight falls linearly to this fraction
     prioritized: bool = False       # proportional prioritised replay (`PrioritizedReplay`)
     per_alpha: float = 0.6          # its priority exponent
     per_beta: float = 0.4           # its importance-sampling exponent, rising to 1 over training
@@ -542,16 +543,24 @@ class DQN:
         a, _ = greedy_actions(self.q(state), state)
         return int(a[0])
 
+    def margin_weight(self, decisions: int) -> float:
+        """The large-margin loss's weight at this decision count: margin_weight falling
+        linearly to margin_weight * margin_end_fraction over the training decisions."""
+        frac = min(1.0, decisions / max(1, self.p.lr_decay_decisions))
+        return self.p.margin_weight * (1.0 + frac * (self.p.margin_end_fraction - 1.0))
+
     def per_beta(self, decisions: int) -> float:
         """Prioritised replay's importance-sampling exponent: per_beta rising linearly to 1
         over the training decisions (lr_decay_decisions, the whole run)."""
         return linear_schedule(self.p.per_beta, 1.0, decisions, self.p.lr_decay_decisions)
 
     def update(self, batch: list[Transition], lr: float | None = None,
-               weights: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+               weights: np.ndarray | None = None,
+               margin_weight: float | None = None) -> tuple[float, np.ndarray]:
         """One gradient step on `batch`: (the loss, the batch's TD errors target - Q(s, a)
         before the step, prioritised replay's new priorities). With importance-sampling
-        `weights` the TD loss is their weighted mean."""
+        `weights` the TD loss is their weighted mean; `margin_weight` (default: the params')
+        weighs the large-margin loss."""
         if lr is not None:
             for group in self.opt.param_groups:
                 group["lr"] = lr
@@ -576,13 +585,14 @@ class DQN:
         else:
             per_item = F.smooth_l1_loss(q_taken, target, reduction="none")
             loss = (torch.as_tensor(weights, dtype=torch.float32) * per_item).mean()
-        if self.p.margin_weight > 0:
+        mw = self.p.margin_weight if margin_weight is None else margin_weight
+        if self.p.margin_weight > 0 and mw > 0:
             expert = torch.tensor([t.guide for t in batch])
             shown = expert >= 0
             if shown.any():
                 per_graph = large_margin_loss(qf, gid, first, expert.clamp(min=0),
                                               self.p.margin)
-                loss = loss + self.p.margin_weight * per_graph[shown].mean()
+                loss = loss + mw * per_graph[shown].mean()
         self.opt.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(self.q.parameters(), self.p.max_grad_norm, foreach=True)

@@ -258,7 +258,8 @@ class Trainer:
                                                                 self.dqn.per_beta(d))
                 else:
                     batch, w = self.buffer.sample(p.batch_size, self.rng), None
-                loss, td = self.dqn.update(batch, lr=self.dqn.lr(d), weights=w)
+                loss, td = self.dqn.update(batch, lr=self.dqn.lr(d), weights=w,
+                                           margin_weight=self.dqn.margin_weight(d))
                 if p.prioritized:
                     self.buffer.update_priorities(idx, td)
                 losses.append(loss)
