@@ -321,6 +321,10 @@ class DQNConfig:
     per_beta: float = spec(0.4, ge=0.0, le=1.0)
     # Ours: the learner's reward scale (logged returns are unscaled); 0.1 failed more often.
     reward_scale: float = spec(0.02, gt=0.0)
+    # Ours (1: the paper's reward): the learner's r_incre is the paper's times this, so an
+    # accuracy gain can pay for a revisit; the training log's returns are the learner's, the
+    # held-out, validation and evaluation returns the paper's (docs/training.md).
+    incre_scale: float = spec(1.0, ge=0.0)
 
 
 @dataclass

@@ -534,6 +534,26 @@ def test_the_demonstrator_guides_the_actors_and_labels_the_margin_loss():
     assert [t.guide for t in tr.buffer.items] == want
 
 
+def test_the_learners_accuracy_reward_scales_r_incre_in_training_episodes_only():
+    """train.dqn.incre_scale: the training episodes pay r_incre times the scale (the same
+    trajectory: every decision explores along the guide), so each robot's return grows by a
+    whole number of (scale - 1) * r_incre; the greedy episodes' reward stays the paper's."""
+    from pipeline.agents.training import (ActorTask, Trainer, collect_episode,
+                                          learner_reward_params, reward_params)
+    base = ["train.dqn.explore_guide=1.0", "train.reward.delta_sigma_min=0.0"]
+    plain, scaled = load_config("smoke", base), load_config("smoke", base + ["train.dqn.incre_scale=4"])
+    assert learner_reward_params(plain) == reward_params(plain) == reward_params(scaled)
+    assert learner_reward_params(scaled) == dataclasses.replace(reward_params(plain), r_incre=40.0)
+    runs = [collect_episode(ActorTask(c, 0, 0, 1.0, Trainer(c, 0).published))
+            for c in (plain, scaled)]
+    assert [t.action for t in runs[0].transitions] == [t.action for t in runs[1].transitions]
+    extra = [runs[1].summary[f"return_{r}"] - runs[0].summary[f"return_{r}"]
+             for r in range(plain.sim.team_size)]
+    bonuses = np.array(extra) / 30.0
+    np.testing.assert_allclose(bonuses, np.round(bonuses), atol=1e-6)
+    assert bonuses.sum() >= 1   # the smoke episode earns r_incre at least once
+
+
 def test_a_training_episode_the_simulator_cannot_finish_is_logged_not_raised(tmp_path,
                                                                              monkeypatch):
     """gtsam may find a system indeterminate mid-episode: that episode's row says why, its

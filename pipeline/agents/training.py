@@ -43,6 +43,15 @@ def reward_params(cfg: Config) -> RewardParams:
     return params_from(RewardParams, cfg.train.reward, sigma_max=e.sigma_max, eta_min=e.eta_min)
 
 
+def learner_reward_params(cfg: Config) -> RewardParams:
+    """The reward the training episodes pay the learner: the paper's, with r_incre times
+    train.dqn.incre_scale (the greedy episodes of the held-out and validation evidence, and the
+    evaluation, pay the paper's, `reward_params`)."""
+    rp = reward_params(cfg)
+    scale = cfg.train.dqn.incre_scale
+    return rp if scale == 1.0 else dataclasses.replace(rp, r_incre=rp.r_incre * scale)
+
+
 def net_params(cfg: Config) -> NetParams:
     return params_from(NetParams, cfg.train.net)
 
@@ -167,7 +176,7 @@ def collect_episode(task: ActorTask) -> EpisodeData:
     transitions: list = []
     try:
         s = run_episode(TeamEnv(training_world(cfg, e), cfg.sim), policy, seed=e,
-                        rp=reward_params(cfg), on_transition=transitions.append)
+                        rp=learner_reward_params(cfg), on_transition=transitions.append)
     except Exception as err:  # recorded, never raised: see `failed_summary`
         return EpisodeData(e, task.epsilon, [], failed_summary(err, cfg.sim.team_size))
     summary = {"steps": s.steps, "decisions": s.decisions,
