@@ -235,6 +235,13 @@ def large_margin_loss(qf: torch.Tensor, gid: torch.Tensor, first: torch.Tensor,
     return best - qf[rows]
 
 
+def falling_schedule(value: float, end_fraction: float, step: int, steps: int) -> float:
+    """value at step 0, value * end_fraction from `steps` on, linear in between, in this
+    multiplicative form (the learning rate's and the margin loss's weight)."""
+    frac = min(1.0, step / max(1, steps))
+    return value * (1.0 + frac * (end_fraction - 1.0))
+
+
 def linear_schedule(start: float, end: float, step: int, steps: int) -> float:
     """start at step 0, end from `steps` on, linear in between (epsilon, prioritised replay's
     beta)."""
@@ -530,8 +537,8 @@ class DQN:
                                self.p.eps_decay_decisions)
 
     def lr(self, decisions: int) -> float:
-        frac = min(1.0, decisions / max(1, self.p.lr_decay_decisions))
-        return self.p.lr * (1.0 + frac * (self.p.lr_end_fraction - 1.0))
+        return falling_schedule(self.p.lr, self.p.lr_end_fraction, decisions,
+                                self.p.lr_decay_decisions)
 
     def act(self, state: Data, eps: float, rng: np.random.Generator,
             guide: int | None = None) -> int:
@@ -546,8 +553,8 @@ class DQN:
     def margin_weight(self, decisions: int) -> float:
         """The large-margin loss's weight at this decision count: margin_weight falling
         linearly to margin_weight * margin_end_fraction over the training decisions."""
-        frac = min(1.0, decisions / max(1, self.p.lr_decay_decisions))
-        return self.p.margin_weight * (1.0 + frac * (self.p.margin_end_fraction - 1.0))
+        return falling_schedule(self.p.margin_weight, self.p.margin_end_fraction, decisions,
+                                self.p.lr_decay_decisions)
 
     def per_beta(self, decisions: int) -> float:
         """Prioritised replay's importance-sampling exponent: per_beta rising linearly to 1
