@@ -1,10 +1,10 @@
 # The paper config with the learner paid five times the paper's r_incre (50 for a local-RMSE
 # decrease of more than delta_sigma_min, train.dqn.incre_scale), enough for a revisit to pay for
 # the r_goal it delays; the held-out, validation and evaluation returns stay the paper's. A
-# one-seed screen for the paper's claim (docs/training.md, "The learner paid for accuracy").
+# lever screened for the paper's claim (docs/training.md, "The learner paid for accuracy").
 base: paper
 train:
-  seeds: [0]
+  seeds: [0, 1, 2]
   dqn:
     incre_scale: 5.0
 evaluate:
