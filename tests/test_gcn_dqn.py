@@ -458,18 +458,17 @@ def test_margin_weight_falls_linearly_and_weighs_the_update():
     rng = np.random.default_rng(8)
     batch = [Transition(_graph(1, 3, rng), 0, 1.0, None, True, 0.9, guide=2) for _ in range(8)]
 
-    def weights_after(margin_weight, param, **kw):
+    def weights_after(param, **update_kw):
         agent = DQN(NET, _params(margin_weight=param, margin=0.5), seed=0)
         for _ in range(3):
-            agent.update(batch, **({"margin_weight": margin_weight} if kw.get("given", True)
-                                   else {}))
+            agent.update(batch, **update_kw)
         return [t.detach().clone() for t in agent.q.parameters()]
 
     def same(a, b):
         return all(torch.equal(x, y) for x, y in zip(a, b))
-    assert same(weights_after(0.0, 0.3), weights_after(None, 0.0, given=False))
-    assert same(weights_after(0.3, 0.3), weights_after(None, 0.3, given=False))
-    assert not same(weights_after(0.3, 0.3), weights_after(0.0, 0.3))
+    assert same(weights_after(0.3, margin_weight=0.0), weights_after(0.0))
+    assert same(weights_after(0.3, margin_weight=0.3), weights_after(0.3))
+    assert not same(weights_after(0.3, margin_weight=0.3), weights_after(0.3, margin_weight=0.0))
 
 
 def test_nearest_in_graph_is_the_nearest_frontier_policy(paper_cfg, paper_world):
@@ -549,7 +548,7 @@ def test_the_learners_accuracy_reward_scales_r_incre_in_training_episodes_only()
     assert [t.action for t in runs[0].transitions] == [t.action for t in runs[1].transitions]
     extra = [runs[1].summary[f"return_{r}"] - runs[0].summary[f"return_{r}"]
              for r in range(plain.sim.team_size)]
-    bonuses = np.array(extra) / 30.0
+    bonuses = np.array(extra) / ((4 - 1) * reward_params(plain).r_incre)
     np.testing.assert_allclose(bonuses, np.round(bonuses), atol=1e-6)
     assert bonuses.sum() >= 1   # the smoke episode earns r_incre at least once
 

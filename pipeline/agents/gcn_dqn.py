@@ -593,7 +593,7 @@ class DQN:
             per_item = F.smooth_l1_loss(q_taken, target, reduction="none")
             loss = (torch.as_tensor(weights, dtype=torch.float32) * per_item).mean()
         mw = self.p.margin_weight if margin_weight is None else margin_weight
-        if self.p.margin_weight > 0 and mw > 0:
+        if mw > 0:
             expert = torch.tensor([t.guide for t in batch])
             shown = expert >= 0
             if shown.any():
