@@ -96,6 +96,13 @@ def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypat
     assert (plain.train.decisions, paper.train.decisions) == (40000, 40000)
     assert plain.sim == paper.sim and plain.evaluate.seeds == paper.evaluate.seeds
     assert plain.evaluate.methods == ["learned"]
+    # the paper config's learner is paid 5 x r_incre in training; paper_margin, the base of the
+    # variants screened before, the paper's reward
+    margin = load_config("paper_margin")
+    assert (paper.train.dqn.incre_scale, margin.train.dqn.incre_scale) == (5.0, 1.0)
+    assert margin.train.dqn.margin_weight == 0.1 and margin.evaluate.seeds == paper.evaluate.seeds
+    assert {load_config(n).train.dqn.incre_scale for n in ("paper_guided", "paper_plain",
+                                                             "paper_revisit")} == {1.0}
     revisit = load_config("paper_revisit")
     assert (paper.train.dqn.demonstrator, revisit.train.dqn.demonstrator) == \
         ("nearest", "nearest_revisit")

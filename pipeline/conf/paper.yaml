@@ -24,6 +24,11 @@ train:
     # the large-margin loss of DQN from demonstrations on the nearest frontier's action, beside
     # the TD loss (docs/training.md, "The large-margin loss"); paper_guided.yaml is without it
     margin_weight: 0.1
+    # the training episodes pay the learner 5 x the paper's r_incre (50); every held-out,
+    # validation and evaluation return is the paper's. Against the same learner paid the paper's
+    # reward (paper_margin.yaml), pose RMSE -0.045 [-0.070, -0.021] m (docs/training.md, "The
+    # learner paid for accuracy")
+    incre_scale: 5.0
 evaluate:
   # every method, nearest_revisit (the accuracy-minded nearest frontier) included
   methods: [learned, learned_nocomm, nearest, nearest_revisit, random, cost_utility, em]

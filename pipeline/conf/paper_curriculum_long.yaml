@@ -2,7 +2,7 @@
 # the 40 000 decisions collect on 40 m x 40 m training maps with 5 landmarks (paper_curriculum:
 # 8 000), the rest on the paper's 80 m maps. The variant to build on after the curriculum's
 # three seeds (docs/training.md, "A longer curriculum, the curriculum with a dueling head, ...").
-base: paper
+base: paper_margin
 train:
   seeds: [0, 1, 2]
   curriculum_decisions: 16000

@@ -1,0 +1,15 @@
+# The paper config's learner paid the paper's reward in training (r_incre 10, no scale): guided
+# by nearest frontier, with the large-margin loss toward it; the paper config's default until the
+# learner paid 5 x r_incre mapped more accurately (docs/training.md, "The learner paid for
+# accuracy"). Kept as a named variant for the ablation, and the base of the variants screened
+# before that (their shipped policies were trained with it).
+base: paper
+train:
+  dqn:
+    incre_scale: 1.0
+evaluate:
+  # the ablation pairs these learned rows with the paper config's episodes (same maps and
+  # episode seeds), so the baselines and sweeps are not run again
+  methods: [learned]
+  sweeps: []
+  map_sets: []
