@@ -8,9 +8,3 @@ train:
   curriculum_decisions: 16000
   curriculum_size: 40.0
   curriculum_landmarks: 5
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
-  methods: [learned]
-  sweeps: []
-  map_sets: []

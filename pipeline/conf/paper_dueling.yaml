@@ -9,9 +9,3 @@ train:
   seeds: [0, 1, 2]
   net:
     head: dueling
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
-  methods: [learned]
-  sweeps: []
-  map_sets: []

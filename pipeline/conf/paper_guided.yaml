@@ -7,9 +7,3 @@ train:
   decisions: 20000
   dqn:
     margin_weight: 0.0
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
-  methods: [learned]
-  sweeps: []
-  map_sets: []

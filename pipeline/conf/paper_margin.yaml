@@ -9,7 +9,8 @@ train:
     incre_scale: 1.0
 evaluate:
   # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
+  # episode seeds), so the baselines and sweeps are not run again; the variants based on this
+  # config inherit it
   methods: [learned]
   sweeps: []
   map_sets: []

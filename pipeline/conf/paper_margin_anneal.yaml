@@ -8,9 +8,3 @@ train:
   seeds: [0, 1, 2]
   dqn:
     margin_end_fraction: 0.0
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
-  methods: [learned]
-  sweeps: []
-  map_sets: []

@@ -7,9 +7,3 @@ base: paper_margin
 train:
   dqn:
     demonstrator: nearest_revisit
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
-  methods: [learned]
-  sweeps: []
-  map_sets: []

@@ -8,9 +8,3 @@ train:
   seeds: [0]
   net:
     conv: typed
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
-  methods: [learned]
-  sweeps: []
-  map_sets: []
