@@ -1,0 +1,17 @@
+# The paper config (guided, the large-margin loss, the learner paid 5 x r_incre in training) with
+# half of its exploratory decisions uniform over the allowed frontiers instead of all of them the
+# nearest exploration frontier: with every exploratory decision nearest's, the learner only sees
+# the value of another frontier where its greedy choice already departs from nearest, so the
+# accuracy it is paid for can hardly be found. A lever screened for the paper's claim
+# (docs/training.md, "Uniform exploration beside the guide": tried, not kept;
+# seeds 0 and 1 trained, nothing shipped).
+base: paper
+train:
+  dqn:
+    explore_guide: 0.5
+evaluate:
+  # the ablation pairs these learned rows with the paper config's episodes (same maps and
+  # episode seeds), so the baselines and sweeps are not run again
+  methods: [learned]
+  sweeps: []
+  map_sets: []
