@@ -5,13 +5,7 @@
 # accuracy it is paid for can hardly be found. A lever screened for the paper's claim
 # (docs/training.md, "Uniform exploration beside the guide": tried, not kept;
 # seeds 0 and 1 trained, nothing shipped).
-base: paper
+base: paper_learned
 train:
   dqn:
     explore_guide: 0.5
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
-  methods: [learned]
-  sweeps: []
-  map_sets: []

@@ -3,15 +3,9 @@
 # 40 m x 40 m training maps with 5 landmarks. The two levers that each mapped more accurately than
 # paper_margin, together; a lever screened for the paper's claim, three seeds shipped, not kept
 # (docs/training.md, "The learner paid for accuracy").
-base: paper
+base: paper_learned
 train:
   seeds: [0, 1, 2]
   curriculum_decisions: 8000
   curriculum_size: 40.0
   curriculum_landmarks: 5
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
-  methods: [learned]
-  sweeps: []
-  map_sets: []

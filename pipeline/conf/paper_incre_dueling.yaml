@@ -3,13 +3,7 @@
 # cell, with the one the paper config keeps. A lever screened for the paper's claim
 # (docs/training.md, "The dueling head, paid": tried, not kept; seeds 0 and 1
 # trained, nothing shipped).
-base: paper
+base: paper_learned
 train:
   net:
     head: dueling
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again
-  methods: [learned]
-  sweeps: []
-  map_sets: []

@@ -3,14 +3,7 @@
 # learner paid 5 x r_incre mapped more accurately (docs/training.md, "The learner paid for
 # accuracy"). Kept as a named variant for the ablation, and the base of the variants screened
 # before that (their shipped policies were trained with it).
-base: paper
+base: paper_learned
 train:
   dqn:
     incre_scale: 1.0
-evaluate:
-  # the ablation pairs these learned rows with the paper config's episodes (same maps and
-  # episode seeds), so the baselines and sweeps are not run again; the variants based on this
-  # config inherit it
-  methods: [learned]
-  sweeps: []
-  map_sets: []
