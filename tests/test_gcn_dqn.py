@@ -359,6 +359,41 @@ def test_batched_graphs_equal_pyg_batching_and_the_symmetric_layer_its_gradients
         torch.testing.assert_close(a, b)
 
 
+def test_batch_fields_beyond_pyg_and_the_sparse_product_change_no_bit():
+    """The fields `batch_graphs` adds beyond PyG's (current-pose row, frontier rows and graph
+    ids) are what the network and `masked_frontier_q` otherwise derive: Q values on our batch and
+    on PyG's (which lacks them) are equal bit for bit, as are the masked frontier Q values and
+    their graph ids. `spmm` is `torch.sparse.mm` bit for bit, whatever its fresh output held."""
+    import warnings
+
+    from torch_geometric.data import Batch as PygBatch
+
+    from pipeline.agents.gcn_dqn import batch_graphs, masked_frontier_q, spmm
+    rng = np.random.default_rng(5)
+    graphs = [_graph(int(rng.integers(0, 6)), int(rng.integers(1, 5)), rng) for _ in range(6)]
+    ours = batch_graphs(graphs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        ref = PygBatch.from_data_list(graphs)
+    assert not hasattr(ref, "frontier_row") or ref.frontier_row is None
+    assert torch.equal(ours.current_row, ours.ptr[:-1][ours.batch])
+    assert torch.equal(ours.frontier_row, ours.frontier_mask.nonzero().squeeze(1))
+    net = QNetwork(NET)
+    with torch.no_grad():
+        q_ours, q_ref = net(ours), net(ref)
+        q_each = torch.cat([net(g) for g in graphs])
+    assert torch.equal(q_ours, q_ref)
+    torch.testing.assert_close(q_ours, q_each)
+    for a, b in zip(masked_frontier_q(q_ours, ours), masked_frontier_q(q_ref, ref)):
+        assert torch.equal(a, b)
+    x = torch.randn(ours.num_nodes, 7)
+    expected = torch.sparse.mm(ours.adj_t, x)
+    for _ in range(3):   # fresh outputs hold whatever memory held, NaN included
+        torch.full((ours.num_nodes, 7), float("nan"))
+        assert torch.equal(spmm(ours.adj_t, x), expected)
+    assert torch.equal(spmm(ours.adj_t, x.t().contiguous().t()), expected)
+
+
 def test_training_killed_mid_run_resumes_to_the_same_weights(tmp_path):
     """`python -m pipeline train --config smoke` killed (SIGKILL) after its first checkpoint,
     then started again, ends with the weights of an uninterrupted run."""

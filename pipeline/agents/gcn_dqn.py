@@ -80,6 +80,9 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
         warnings.simplefilter("ignore", UserWarning)
         adj_t = torch.sparse_coo_tensor(ei.flip(0), w, (n, n),
                                         check_invariants=False).coalesce().to_sparse_csr()
+        # 32-bit indices: what torch's CPU sparse product (MKL) takes without converting them
+        adj_t = torch.sparse_csr_tensor(adj_t.crow_indices().int(), adj_t.col_indices().int(),
+                                        adj_t.values(), (n, n), check_invariants=False)
     # the CSR parts kept beside the matrix: `batch_graphs` concatenates them without accessors
     data = Data(x=x, adj_t=adj_t, crow=adj_t.crow_indices(), col=adj_t.col_indices(),
                 val=adj_t.values(), frontier_mask=frontier_mask,
@@ -121,11 +124,17 @@ def batch_graphs(graphs: list[Data]) -> Data:
     sizes = torch.tensor([f["num_nodes"] for f in fields])
     ptr = torch.zeros(len(graphs) + 1, dtype=torch.long)
     ptr[1:] = torch.cumsum(sizes, 0)
+    frontier_mask = torch.cat([f["frontier_mask"] for f in fields])
+    batch = torch.repeat_interleave(torch.arange(len(graphs)), sizes)
+    frontier_row = frontier_mask.nonzero().squeeze(1)
+    # beyond PyG's fields, what every pass over the batch reads: each vertex's current-pose row
+    # (the head's input), the frontier vertices' rows and graph ids (`masked_frontier_q`)
     out = Data(x=torch.cat([f["x"] for f in fields]),
                adj_t=_block_diagonal([(f["crow"], f["col"], f["val"]) for f in fields], sizes),
-               frontier_mask=torch.cat([f["frontier_mask"] for f in fields]),
+               frontier_mask=frontier_mask,
                action_mask=torch.cat([f["action_mask"] for f in fields]),
-               batch=torch.repeat_interleave(torch.arange(len(graphs)), sizes), ptr=ptr,
+               batch=batch, ptr=ptr, current_row=torch.repeat_interleave(ptr[:-1], sizes),
+               frontier_row=frontier_row, frontier_graph=batch[frontier_row],
                num_nodes=int(ptr[-1]))
     if "adj_typed" in fields[0]:
         out.adj_typed = _block_diagonal([(f["tcrow"], f["tcol"], f["tval"]) for f in fields],
@@ -140,10 +149,11 @@ def _block_diagonal(parts: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
     """CSR matrices, given as (crow, col, values) with `rows` rows and `cols` columns each
     (square if None), as one block-diagonal CSR matrix."""
     cols = rows if cols is None else cols
+    index = parts[0][0].dtype   # the parts' index type (32 bits from `prepare`), kept
     nnz = torch.tensor([len(v) for _, _, v in parts])
-    col_ptr = torch.zeros(len(parts) + 1, dtype=torch.long)
+    col_ptr = torch.zeros(len(parts) + 1, dtype=index)
     col_ptr[1:] = torch.cumsum(cols, 0)
-    nnz_ptr = torch.zeros(len(parts) + 1, dtype=torch.long)
+    nnz_ptr = torch.zeros(len(parts) + 1, dtype=index)
     nnz_ptr[1:] = torch.cumsum(nnz, 0)
     # row pointers: each matrix's, without its last entry, shifted by the entries before it
     crow = torch.cat([c[:-1] for c, _, _ in parts] + [nnz_ptr[-1:]])
@@ -160,12 +170,15 @@ def masked_frontier_q(q: torch.Tensor, batch: Batch | Data) -> tuple[torch.Tenso
     """Q values of the frontier vertices, -inf where the action mask forbids, and their graph ids.
 
     Frontier order within a graph equals the action order (the frontier list)."""
-    fm = batch.frontier_mask
-    qf = q[fm]
-    qf = torch.where(batch.action_mask, qf, torch.full_like(qf, -torch.inf))
-    gid = batch.batch[fm] if hasattr(batch, "batch") and batch.batch is not None else \
-        torch.zeros(len(qf), dtype=torch.long)
-    return qf, gid
+    rows = getattr(batch, "frontier_row", None)   # `batch_graphs`: both, computed once
+    if rows is not None:
+        qf, gid = q.index_select(0, rows), batch.frontier_graph
+    else:
+        fm = batch.frontier_mask
+        qf = q[fm]
+        gid = batch.batch[fm] if hasattr(batch, "batch") and batch.batch is not None else \
+            torch.zeros(len(qf), dtype=torch.long)
+    return torch.where(batch.action_mask, qf, torch.full_like(qf, -torch.inf)), gid
 
 
 def frontier_offsets(gid: torch.Tensor, n_graphs: int) -> torch.Tensor:
@@ -267,6 +280,14 @@ def epsilon_greedy(q: nn.Module, state: Data, eps: float, rng: np.random.Generat
 # --------------------------------------------------------------------------------------------------
 # the network
 # --------------------------------------------------------------------------------------------------
+def spmm(adj: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """adj @ x for a sparse CSR adj: `torch.sparse.mm`'s kernel and result, called as `addmm`
+    with beta = 0 into a fresh output, which skips the zero fill and copy of its output that
+    `torch.sparse.mm` adds around the kernel (~40 % of a product on these graphs)."""
+    out = torch.empty(adj.shape[0], x.shape[1], dtype=x.dtype)
+    return torch.addmm(out, adj, x, beta=0, out=out)
+
+
 class SymmetricSpMM(torch.autograd.Function):
     """adj @ x for a symmetric sparse adj: the backward pass is adj @ grad, with no transpose of
     the CSR matrix (torch's generic backward transposes it, which costs more than the product)."""
@@ -274,11 +295,11 @@ class SymmetricSpMM(torch.autograd.Function):
     @staticmethod
     def forward(ctx, adj: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         ctx.adj = adj
-        return torch.sparse.mm(adj, x)
+        return spmm(adj, x)
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):
-        return None, torch.sparse.mm(ctx.adj, grad)
+        return None, spmm(ctx.adj, grad)
 
 
 class SymmetricGCNConv(GCNConv):
@@ -290,8 +311,9 @@ class SymmetricGCNConv(GCNConv):
     these small graphs; `message_and_aggregate` keeps PyG's `propagate` path working too."""
 
     def forward(self, x: torch.Tensor, adj_t: torch.Tensor) -> torch.Tensor:
-        out = SymmetricSpMM.apply(adj_t, self.lin(x))
-        return out + self.bias if self.bias is not None else out
+        xw = F.linear(x, self.lin.weight)   # PyG's Linear without bias, minus its wrapper
+        out = SymmetricSpMM.apply(adj_t, xw) if torch.is_grad_enabled() else spmm(adj_t, xw)
+        return out.add_(self.bias) if self.bias is not None else out
 
     def message_and_aggregate(self, adj_t, x):
         return SymmetricSpMM.apply(adj_t, x)
@@ -357,14 +379,19 @@ class QNetwork(nn.Module):
     def forward(self, data: Data | Batch) -> torch.Tensor:
         """Q per vertex of a prepared graph or batch of them (`prepare`)."""
         h = data.x
-        for conv in self.convs:
-            h = F.relu(conv(h, data if self.typed else data.adj_t))
+        for conv in self.convs:   # each layer's output is its own tensor: ReLU in place
+            h = torch.relu_(conv(h, data if self.typed else data.adj_t))
         batch = getattr(data, "batch", None)
         if batch is None:
             batch = torch.zeros(len(h), dtype=torch.long)
         ptr = getattr(data, "ptr", None)
         first = ptr[:-1] if ptr is not None else torch.zeros(1, dtype=torch.long)
-        out = self.head(torch.cat([h, h[first][batch]], 1)).squeeze(-1)
+        current = getattr(data, "current_row", None)   # `batch_graphs`: first[batch], once
+        if current is None:
+            current = first[batch]
+        hidden = torch.relu_(F.linear(torch.cat([h, h[current]], 1), self.head[0].weight,
+                                      self.head[0].bias))
+        out = F.linear(hidden, self.head[2].weight, self.head[2].bias).squeeze(-1)
         if self.value is None:
             return out
         return dueling_q(out, self.value(torch.cat([h[first], _graph_mean(h, batch, len(first))],

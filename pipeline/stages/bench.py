@@ -282,8 +282,11 @@ def training_rows(cfg: Config, repeats: int) -> list[tuple]:
     tr.absorb(res)
     rng = np.random.default_rng(0)
     batch = tr.p.batch_size
-    t_upd = _median_time(lambda: [tr.dqn.update(tr.buffer.sample(batch, rng))
-                                  for _ in range(20)], repeats) / 20
+
+    def updates():
+        return [tr.dqn.update(tr.buffer.sample(batch, rng)) for _ in range(20)]
+    updates()   # warm: the first updates allocate what the later ones reuse
+    t_upd = _median_time(updates, repeats) / 20
     nodes = np.mean([t.state.num_nodes for t in tr.buffer.items])
     out.append((f"DQN update (batch {batch})", 1.0 / t_upd, "updates/s", ">= 125",
                 f"{1e3 * t_upd:.1f} ms; graphs of {nodes:.0f} vertices"))
