@@ -12,7 +12,8 @@ SeedSequence([seed, 2, e]) (`collect_episode`), in parallel on an executor; thei
 enter the replay buffer in episode order; the learner makes the round's updates (one per
 `train_every` decisions, each at its decision count's learning rate). With `train.overlap` the
 next round is collected, with the weights published before these updates, while the learner
-updates. The weights depend on the config alone, never on the number of workers or their timing.
+prepares the round's transitions and updates (the round's episodes are counted in first,
+`Trainer.accept`, so the next round's tasks are known before the replay work). The weights depend on the config alone, never on the number of workers or their timing.
 
 `Trainer.state_dict()` holds everything needed to resume at a round boundary (weights, target,
 optimiser, replay buffer, generator state, counters, the log, the weights the next round uses),
@@ -200,6 +201,7 @@ class Trainer:
         self.episode = 0          # episodes absorbed
         self.decisions = 0        # decisions absorbed
         self.learned_to = 0       # decisions whose updates are done
+        self._unstored: list[EpisodeData] = []   # accepted, not yet in the replay (`store`)
         self.log: list[dict] = []
         self.published = weights_bytes(self.dqn.q)   # the weights the next round collects with
 
@@ -218,17 +220,33 @@ class Trainer:
                 for i in range(k)]
 
     def absorb(self, results: list[EpisodeData]) -> None:
-        """The round's transitions into the replay buffer, in episode order (n-step targets per
-        robot; each graph prepared once: a decision's graph is the next state of the robot's
-        previous transition and the state of its next one). A failed episode adds its log row
-        only; a round in which every episode failed is a fault of the code, not of an episode,
-        and stops training with the first error."""
+        """`accept` the round's episodes, then `store` their transitions."""
+        self.accept(results)
+        self.store()
+
+    def accept(self, results: list[EpisodeData]) -> None:
+        """Count the round's episodes in (their log rows, the decision and episode counts the
+        next round's tasks read), their transitions queued for `store`: so the next round can be
+        handed out before the replay work. A failed episode adds its log row only; a round in
+        which every episode failed is a fault of the code, not of an episode, and stops training
+        with the first error."""
         if results and all(r.summary["why"].startswith("error:") for r in results):
             raise RuntimeError(f"every episode of the round from episode {results[0].episode} "
                                f"failed; the first: {results[0].summary['why']}")
         for res in results:
             if res.episode != self.episode:
                 raise RuntimeError(f"episode {res.episode} arrived where {self.episode} was due")
+            self.decisions += len(res.transitions)
+            self.log.append({"episode": res.episode, "decisions_total": self.decisions,
+                             "epsilon": round(res.epsilon, 6), **res.summary})
+            self.episode += 1
+            self._unstored.append(res)
+
+    def store(self) -> None:
+        """The accepted episodes' transitions into the replay buffer, in episode order (n-step
+        targets per robot; each graph prepared once: a decision's graph is the next state of
+        the robot's previous transition and the state of its next one)."""
+        for res in self._unstored:
             nstep, prepared = NStep(self.p.n_step), {}
 
             def view(graph):
@@ -245,10 +263,7 @@ class Trainer:
                     self.buffer.add(t)
             for t in nstep.flush():        # truncated episodes leave tails behind
                 self.buffer.add(t)
-            self.decisions += len(res.transitions)
-            self.log.append({"episode": res.episode, "decisions_total": self.decisions,
-                             "epsilon": round(res.epsilon, 6), **res.summary})
-            self.episode += 1
+        self._unstored = []
 
     def publish(self) -> None:
         self.published = weights_bytes(self.dqn.q)
@@ -256,6 +271,7 @@ class Trainer:
     def learn(self) -> None:
         """The updates of the decisions absorbed since the last call: one per train_every
         decisions once learning_starts are in, each at that decision count's learning rate."""
+        self.store()
         p, losses, first_row = self.p, [], len(self.log)
         while first_row > 0 and self.log[first_row - 1]["decisions_total"] > self.learned_to:
             first_row -= 1
@@ -278,6 +294,8 @@ class Trainer:
                        loss=float(np.mean(losses)) if losses else float("nan"))
 
     def state_dict(self) -> dict:
+        if self._unstored:
+            raise RuntimeError("accepted episodes are not in the replay yet: store() first")
         return {"dqn": self.dqn.state_dict(), "buffer": self.buffer.state_dict(),
                 "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
                 "episode": self.episode, "decisions": self.decisions,
@@ -302,13 +320,13 @@ def run_rounds(trainer: Trainer, executor, overlap: bool, on_round=None,
     rounds = 0
     pending = None if trainer.done else executor.submit(collect_episode, trainer.round_tasks())
     while pending is not None:
-        trainer.absorb(pending.result())
+        trainer.accept(pending.result())
         pending = None
         if overlap:
             trainer.publish()          # before the updates: the next round lags one round
-            if not trainer.done:
+            if not trainer.done:       # and is collected while this one's replay work runs
                 pending = executor.submit(collect_episode, trainer.round_tasks())
-        trainer.learn()
+        trainer.learn()                # stores the accepted transitions, then updates
         if not overlap:
             trainer.publish()
             if not trainer.done:
