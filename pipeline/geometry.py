@@ -54,6 +54,18 @@ def body_to_world(cov_body: np.ndarray, theta) -> np.ndarray:
     return J @ cov_body @ np.swapaxes(J, -1, -2)
 
 
+def norms(v) -> np.ndarray:
+    """Euclidean norms along the last axis: `np.linalg.norm(v, axis=-1)` bit for bit (the same
+    squares, sum and square root) without its dispatch, for the per-step and per-decision paths."""
+    v = np.asarray(v, float)
+    return np.sqrt(np.add.reduce(v * v, axis=-1))
+
+
+def clip(v, lo, hi):
+    """`np.clip(v, lo, hi)` (NaN kept) as two ufunc calls, under half of its call cost."""
+    return np.minimum(np.maximum(v, lo), hi)
+
+
 def det2(m: np.ndarray) -> np.ndarray:
     """Determinants of (..., 2, 2) matrices."""
     return m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]

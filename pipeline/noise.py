@@ -62,7 +62,13 @@ class NoiseModel:
     def draw(self, bound, z):
         """Noise of bound `bound` from standard normal variates `z`."""
         v = np.asarray(z, float) * (np.asarray(bound, float) / self.per_bound)
-        return np.clip(v, -np.asarray(bound), bound) if self.clip else v
+        return np.minimum(np.maximum(v, -np.asarray(bound)), bound) if self.clip else v
+
+    def draw1(self, bound: float, z: float) -> float:
+        """`draw` for one variate, in scalar arithmetic (the same value)."""
+        b = float(bound)
+        v = float(z) * (b / self.per_bound)
+        return min(max(v, -b), b) if self.clip else v
 
     def accel(self, distance: float) -> float:
         """The accelerometer's bound for a step of `distance` m."""

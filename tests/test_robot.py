@@ -89,3 +89,21 @@ def test_sonar_sees_only_within_range_with_stated_noise():
     np.testing.assert_allclose(b.std(axis=0), sig_b, rtol=0.05)
     np.testing.assert_allclose(r.std(axis=0), sig_r, rtol=0.05)
     assert np.abs(b).max() <= SIG.bearing_bound + 1e-12 and np.abs(r).max() <= SIG.range_bound
+
+
+def test_fast_helpers_equal_numpy_bit_for_bit():
+    """`norms`, `clip` and `NoiseModel.draw1` are the hot-path forms of np.linalg.norm(axis=-1),
+    np.clip and `draw`: the same values bit for bit, NaN included."""
+    from pipeline.geometry import clip, norms
+    rng = np.random.default_rng(3)
+    for shape in [(7, 2), (40, 5, 2), (300, 3)]:
+        v = rng.normal(size=shape) * rng.choice([1e-4, 1.0, 1e4])
+        assert np.array_equal(norms(v), np.linalg.norm(v, axis=-1))
+    v = np.r_[rng.normal(size=50) * 3, np.nan, -np.inf, np.inf]
+    assert np.array_equal(clip(v, -1.0, 1.0), np.clip(v, -1.0, 1.0), equal_nan=True)
+    ij = rng.integers(-5, 30, size=(20, 2))
+    got = clip(ij, 0, 19)
+    assert got.dtype == ij.dtype and np.array_equal(got, np.clip(ij, 0, 19))
+    for noise in (SIG, noise_with(clip=False)):
+        for z in [*rng.normal(size=200) * 2, 0.0, -0.0, 5.0, -5.0]:
+            assert noise.draw1(noise.gyro_bound, z) == float(noise.draw(noise.gyro_bound, z))

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry import norms
 from pipeline.mapping.virtual_map import VirtualMap
 
 EXPLORATION, REVISIT, RENDEZVOUS = 0, 1, 2
@@ -55,9 +56,9 @@ def _valid(xy: np.ndarray, size: float, landmarks: np.ndarray, robot_xy: np.ndar
     xy = np.atleast_2d(xy)
     ok = np.all((xy >= p.boundary_band) & (xy <= size - p.boundary_band), axis=1)
     if len(landmarks):
-        d = np.linalg.norm(xy[:, None] - landmarks[None], axis=-1).min(axis=1)
+        d = norms(xy[:, None] - landmarks[None]).min(axis=1)
         ok &= d >= p.landmark_radius + p.clearance
-    ok &= np.linalg.norm(xy - robot_xy, axis=1) >= p.min_distance
+    ok &= norms(xy - robot_xy) >= p.min_distance
     return ok
 
 
@@ -85,11 +86,11 @@ def exploration_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmarks: np.nd
     count = np.bincount(inv)
     mean = np.stack([np.bincount(inv, xy[:, 0]), np.bincount(inv, xy[:, 1])], 1) / count[:, None]
     # representative: the border cell of each block nearest its block's mean
-    d = np.linalg.norm(xy - mean[inv], axis=1)
+    d = norms(xy - mean[inv])
     order = np.lexsort((d, inv))
     first = order[np.r_[0, np.flatnonzero(np.diff(inv[order])) + 1]]
     reps = xy[first]
-    dist = np.linalg.norm(reps - robot_xy, axis=1)
+    dist = norms(reps - robot_xy)
     keep = np.argsort(dist, kind="stable")[:p.max_exploration]
     return reps[keep], blocks[inv[first]][keep]
 
@@ -100,7 +101,7 @@ def revisit_frontiers(landmark_ids: np.ndarray, landmarks: np.ndarray, size: flo
     facing the robot where free, else the first free of 8 directions around it."""
     if len(landmark_ids) == 0 or p.max_revisit == 0:
         return np.empty((0, 2)), np.empty(0, int)
-    near = np.argsort(np.linalg.norm(landmarks - robot_xy, axis=1), kind="stable")
+    near = np.argsort(norms(landmarks - robot_xy), kind="stable")
     out_xy, out_id = [], []
     for k in near:
         if len(out_xy) == p.max_revisit:
@@ -147,7 +148,7 @@ def find_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmark_ids: np.ndarra
             cand = vm.centres
         ok = _valid(cand, vm.p.size, landmarks, robot_xy, p)
         cand = cand[ok] if ok.any() else cand
-        xy = cand[[np.argmin(np.linalg.norm(cand - robot_xy, axis=1))]]
+        xy = cand[[np.argmin(norms(cand - robot_xy))]]
         kind, owner = np.array([EXPLORATION]), np.array([-1])
     return Frontiers(xy=xy, kind=kind, owner=owner, cov=vm.covariances(vm.cell_of(xy)),
                      allowed=action_mask(xy, kind, teammate_goals, p.claim_radius))
@@ -165,6 +166,6 @@ def action_mask(xy: np.ndarray, kind: np.ndarray, teammate_goals: dict[int, np.n
     goals = finite_goals(teammate_goals)
     allowed = np.ones(len(xy), bool)
     if len(goals) and len(xy):
-        d = np.linalg.norm(xy[:, None] - goals[None], axis=-1).min(axis=1)
+        d = norms(xy[:, None] - goals[None]).min(axis=1)
         allowed = ~((kind == EXPLORATION) & (d < claim_radius))
     return allowed if allowed.any() else np.ones(len(xy), bool)

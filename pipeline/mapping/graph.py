@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry import norms
 from pipeline.mapping.frontiers import EXPLORATION, RENDEZVOUS, REVISIT, Frontiers
 
 TYPE_CURRENT, TYPE_FRONTIER, TYPE_OTHER = 1, 2, 3
@@ -104,8 +105,8 @@ def build_graph(g: GraphInput) -> ExplorationGraph:
     s = np.concatenate(src).astype(np.int64)
     d = np.concatenate(dst).astype(np.int64)
     et = np.concatenate(etype).astype(np.int64)
-    w = np.linalg.norm(xy[s] - xy[d], axis=1)
-    x = np.column_stack([np.linalg.norm(xy - cur, axis=1), trace, vtype])
+    w = norms(xy[s] - xy[d])
+    x = np.column_stack([norms(xy - cur), trace, vtype])
     mask = np.zeros(N, bool)
     mask[fr0:] = True
     return ExplorationGraph(

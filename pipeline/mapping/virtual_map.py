@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.geometry import body_to_world, det2, inv2
+from pipeline.geometry import body_to_world, clip, det2, inv2, norms
 
 LOGODDS_FREE = float(np.log(0.3 / 0.7))
 LOGODDS_OCC = float(np.log(0.7 / 0.3))
@@ -107,7 +107,7 @@ def ci_weight(I0: np.ndarray, I1: np.ndarray) -> np.ndarray:
     w = np.where(zero, 0.0, np.where(one, 1.0, w))
     # the end-points when det is linear in w (d = 0): the better one; equal inputs give 0.5
     w = np.where(tiny & (np.abs(a - b) > 1e-12 * (a + b)), np.where(a > b, 1.0, 0.0), w)
-    return np.clip(w, 0.0, 1.0)
+    return clip(w, 0.0, 1.0)
 
 
 def covariance_intersection(I0: np.ndarray, I1: np.ndarray) -> np.ndarray:
@@ -154,7 +154,7 @@ class VirtualMap:
 
     def cell_of(self, xy: np.ndarray) -> np.ndarray:
         """Index of the cell containing each point (..., 2), clipped to the grid."""
-        ij = np.clip(np.floor(np.asarray(xy) / self.p.cell).astype(int), 0, self.nx - 1)
+        ij = clip(np.floor(np.asarray(xy) / self.p.cell).astype(int), 0, self.nx - 1)
         return ij[..., 0] * self.nx + ij[..., 1]
 
     # -- updates ---------------------------------------------------------------------------------
@@ -163,9 +163,9 @@ class VirtualMap:
         idx = self.cells_in_range(pose)
         upd = np.full(len(idx), LOGODDS_FREE)
         if len(landmarks):
-            d = np.linalg.norm(self.centres[idx, None, :] - landmarks[None], axis=-1).min(axis=1)
+            d = norms(self.centres[idx, None, :] - landmarks[None]).min(axis=1)
             upd[d <= self.p.landmark_radius + 0.5 * self.p.cell] = LOGODDS_OCC
-        self.logodds[idx] = np.clip(self.logodds[idx] + upd, LOGODDS_MIN, LOGODDS_MAX)
+        self.logodds[idx] = clip(self.logodds[idx] + upd, LOGODDS_MIN, LOGODDS_MAX)
         return idx
 
     def observe_covariance(self, observer: int, pose: np.ndarray, cov_body: np.ndarray) -> None:
@@ -201,7 +201,7 @@ class VirtualMap:
         rtol = self.p.refresh_rtol
         used = np.asarray(self._used_trace)
         tr = np.einsum("kii->k", covs)
-        moved = np.linalg.norm(poses[:, :2] - np.asarray(self._used_xy), axis=1)
+        moved = norms(poses[:, :2] - np.asarray(self._used_xy))
         sd = np.sqrt(covs[:, 0, 0] + covs[:, 1, 1])
         changed = np.flatnonzero((np.abs(tr - used) > rtol * used) | (moved > rtol * sd))
         if len(changed) == 0:

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.geometry import norms
+
 
 @dataclass(frozen=True)
 class CommParams:
@@ -48,7 +50,7 @@ class Comms:
         n = self.n
         lost = self.rng.uniform(size=(n, n)) < self.p.drop
         if self.p.range_m > 0:
-            d = np.linalg.norm(positions[:, None, :2] - positions[None, :, :2], axis=-1)
+            d = norms(positions[:, None, :2] - positions[None, :, :2])
             reach = d <= self.p.range_m
         else:
             reach = np.ones((n, n), bool)

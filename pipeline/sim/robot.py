@@ -36,8 +36,8 @@ def odometry(prev: np.ndarray, new: np.ndarray, distance: float, noise: NoiseMod
         z += noise.draw(np.array([a, a, noise.gyro_bound]), u)
         z[2] = wrap1(z[2])
         return z
-    th = z[2] + float(noise.draw(noise.gyro_bound, u[2]))
-    w = float(noise.draw(a, u[0]))
+    th = z[2] + noise.draw1(noise.gyro_bound, u[2])
+    w = noise.draw1(a, u[0])
     return np.array([z[0] + w * math.cos(th), z[1] + w * math.sin(th),
                      wrap1(th)])
 
