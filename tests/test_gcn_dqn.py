@@ -322,22 +322,30 @@ def test_weights_do_not_depend_on_workers_or_executor(tmp_path, overlap):
         assert not all(torch.equal(x, y) for x, y in zip(_weights(runs[1]), _weights(other)))
 
 
+def _ours_and_pyg_batch(seed: int, count: int, min_frontiers: int):
+    """Random prepared graphs, batched by `batch_graphs` and by PyG's Batch.from_data_list."""
+    import warnings
+
+    from torch_geometric.data import Batch as PygBatch
+
+    from pipeline.agents.gcn_dqn import batch_graphs
+    rng = np.random.default_rng(seed)
+    graphs = [_graph(int(rng.integers(min_frontiers, 6)), int(rng.integers(1, 5)), rng)
+              for _ in range(count)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        ref = PygBatch.from_data_list(graphs)
+    return graphs, batch_graphs(graphs), ref
+
+
 def test_batched_graphs_equal_pyg_batching_and_the_symmetric_layer_its_gradients():
     """`batch_graphs` builds what PyG's Batch.from_data_list builds (features, block-diagonal
     adjacency, batch vector, pointers, masks), and SymmetricGCNConv gives GCNConv's outputs and
     gradients on a prepared (symmetric) adjacency."""
-    import warnings
-
-    from torch_geometric.data import Batch as PygBatch
     from torch_geometric.nn import GCNConv
 
-    from pipeline.agents.gcn_dqn import SymmetricGCNConv, batch_graphs
-    rng = np.random.default_rng(11)
-    graphs = [_graph(int(rng.integers(1, 6)), int(rng.integers(1, 5)), rng) for _ in range(5)]
-    ours = batch_graphs(graphs)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        ref = PygBatch.from_data_list(graphs)
+    from pipeline.agents.gcn_dqn import SymmetricGCNConv
+    _, ours, ref = _ours_and_pyg_batch(11, 5, 1)
     for key in ("x", "frontier_mask", "action_mask", "batch", "ptr"):
         assert torch.equal(getattr(ours, key), getattr(ref, key)), key
     A = ours.adj_t.to_dense()
@@ -364,17 +372,8 @@ def test_batch_fields_beyond_pyg_and_the_sparse_product_change_no_bit():
     ids) are what the network and `masked_frontier_q` otherwise derive: Q values on our batch and
     on PyG's (which lacks them) are equal bit for bit, as are the masked frontier Q values and
     their graph ids. `spmm` is `torch.sparse.mm` bit for bit, whatever its fresh output held."""
-    import warnings
-
-    from torch_geometric.data import Batch as PygBatch
-
-    from pipeline.agents.gcn_dqn import batch_graphs, masked_frontier_q, spmm
-    rng = np.random.default_rng(5)
-    graphs = [_graph(int(rng.integers(0, 6)), int(rng.integers(1, 5)), rng) for _ in range(6)]
-    ours = batch_graphs(graphs)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        ref = PygBatch.from_data_list(graphs)
+    from pipeline.agents.gcn_dqn import masked_frontier_q, spmm
+    graphs, ours, ref = _ours_and_pyg_batch(5, 6, 0)
     assert not hasattr(ref, "frontier_row") or ref.frontier_row is None
     assert torch.equal(ours.current_row, ours.ptr[:-1][ours.batch])
     assert torch.equal(ours.frontier_row, ours.frontier_mask.nonzero().squeeze(1))
