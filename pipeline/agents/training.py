@@ -13,7 +13,8 @@ enter the replay buffer in episode order; the learner makes the round's updates 
 `train_every` decisions, each at its decision count's learning rate). With `train.overlap` the
 next round is collected, with the weights published before these updates, while the learner
 prepares the round's transitions and updates (the round's episodes are counted in first,
-`Trainer.accept`, so the next round's tasks are known before the replay work). The weights depend on the config alone, never on the number of workers or their timing.
+`Trainer.accept`, so the next round's tasks are known before the replay work). The weights
+depend on the config alone, never on the number of workers or their timing.
 
 `Trainer.state_dict()` holds everything needed to resume at a round boundary (weights, target,
 optimiser, replay buffer, generator state, counters, the log, the weights the next round uses),
