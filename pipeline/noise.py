@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry import clip
+
 
 def clipped_std(c: float) -> float:
     """Standard deviation of Z ~ N(0, 1) clipped at +-c (values beyond become +-c)."""
@@ -62,7 +64,7 @@ class NoiseModel:
     def draw(self, bound, z):
         """Noise of bound `bound` from standard normal variates `z`."""
         v = np.asarray(z, float) * (np.asarray(bound, float) / self.per_bound)
-        return np.minimum(np.maximum(v, -np.asarray(bound)), bound) if self.clip else v
+        return clip(v, -np.asarray(bound), bound) if self.clip else v
 
     def draw1(self, bound: float, z: float) -> float:
         """`draw` for one variate, in scalar arithmetic (the same value)."""
