@@ -371,6 +371,11 @@ class SelectConfig:
     validation_maps: int = spec(20, ge=1)
     validation_seeds: int = spec(3, ge=1)
     validation_base_seed: int = spec(779_000, ge=0)
+    # Ours: "return" (the highest mean validation return), or "return_pose" (the lowest mean
+    # pose RMSE among the candidates within `return_tolerance` of the highest return;
+    # pipeline/agents/selection.py).
+    criterion: str = spec("return", choices=("return", "return_pose"))
+    return_tolerance: float = spec(10.0, ge=0.0)
 
 
 # --------------------------------------------------------------------------------------------------

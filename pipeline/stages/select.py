@@ -3,11 +3,13 @@
 DQN's greedy policy can drift after its best point (the paper-config run peaked mid-training,
 then traded more exploration for more sigma_max failures). Every kept snapshot and the final
 weights are run on `select.validation_maps` validation maps (their own seeds, disjoint from the
-training, held-out and evaluation maps), and the one with the highest mean return is kept. The
-learning evidence is then measured for that policy on the held-out maps, which took no part in
-the choice.
+training, held-out and evaluation maps), and `select.criterion` picks one
+(`pipeline.agents.selection`: the highest mean return, or the lowest pose RMSE among those within
+`select.return_tolerance` of it). The learning evidence is then measured for that policy on the
+held-out maps, which took no part in the choice.
 
-Writes policy.pt (the chosen weights), selection.csv (every candidate's validation return) and
+Writes policy.pt (the chosen weights), selection.csv (every candidate's validation return, failed
+episodes, pose and landmark RMSE) and
 heldout.json (first/last 10 % of training returns; greedy vs random-frontier returns on the
 held-out maps, paired by map and seed, with a bootstrap 95 % interval of the mean difference).
 """
@@ -16,12 +18,12 @@ import json
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import torch
 from tqdm import tqdm
 
-from pipeline.agents.training import heldout_returns, learning_evidence
+from pipeline.agents.selection import choose, validation_row
+from pipeline.agents.training import learning_evidence
 from pipeline.analysis.learning import curve_evidence
 from pipeline.cache import Stage
 from pipeline.config import Config
@@ -43,16 +45,10 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     with executor:
         for name, path in tqdm(candidates(train_dir), desc=f"select seed {seed}",
                                unit="policy"):
-            r = heldout_returns(cfg, path.read_bytes(), cfg.select.validation_maps,
-                                cfg.select.validation_seeds,
-                                base_seed=cfg.select.validation_base_seed, seed_offset=20_000,
-                                executor=executor)
-            # a failed episode (NaN) is left out of its candidate's mean and counted
-            rows.append({"candidate": name, "validation_return": float(np.nanmean(r)),
-                         "validation_failed": int(np.isnan(r).sum())})
+            rows.append(validation_row(cfg, name, path.read_bytes(), executor))
         table = pd.DataFrame(rows)
         table.to_csv(out / "selection.csv", index=False)
-        best = table.iloc[int(np.argmax(table["validation_return"].to_numpy()))]
+        best = table.iloc[choose(table, cfg.select.criterion, cfg.select.return_tolerance)]
         chosen = dict(candidates(train_dir))[best["candidate"]]
         shutil.copyfile(chosen, out / "policy.pt")
         log = pd.read_csv(train_dir / "train_log.csv").to_dict("records")
@@ -61,9 +57,10 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     evidence["seed"] = seed
     evidence["selected"] = str(best["candidate"])
     evidence["selected_validation_return"] = float(best["validation_return"])
+    evidence["criterion"] = cfg.select.criterion
     (out / "heldout.json").write_text(json.dumps(evidence, indent=2) + "\n")
 
 
 STAGE = Stage(name="select", area="results", sections=(*SECTIONS, "select"),
-              inputs=("train",), code=("stages/select.py", *LEARNER_CODE), run=run,
+              inputs=("train",), code=("stages/select.py", "agents/selection.py", *LEARNER_CODE), run=run,
               exclude=NOT_READ + EXECUTION)
