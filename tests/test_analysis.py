@@ -188,7 +188,8 @@ def test_select_keeps_the_best_validated_candidate(smoke_outputs):
     assert list(table["candidate"]) == snaps + ["final"]
     evidence = json.loads((sel / "heldout.json").read_text())
     best = table.loc[table["validation_return"].idxmax(), "candidate"]
-    assert evidence["selected"] == best
+    assert evidence["selected"] == best and evidence["criterion"] == cfg.select.criterion
+    assert (table[["validation_rmse_pose", "validation_rmse_landmark"]] > 0).all().all()
     src = train / "policy.pt" if best == "final" else train / "snapshots" / f"{best}.pt"
     a, b = torch.load(src, weights_only=True), torch.load(sel / "policy.pt", weights_only=True)
     assert all(torch.equal(a[k], b[k]) for k in a)
