@@ -61,6 +61,6 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     (out / "heldout.json").write_text(json.dumps(evidence, indent=2) + "\n")
 
 
-STAGE = Stage(name="select", area="results", sections=(*SECTIONS, "select"),
-              inputs=("train",), code=("stages/select.py", "agents/selection.py", *LEARNER_CODE), run=run,
+STAGE = Stage(name="select", area="results", sections=(*SECTIONS, "select"), inputs=("train",),
+              code=("stages/select.py", "agents/selection.py", *LEARNER_CODE), run=run,
               exclude=NOT_READ + EXECUTION)
