@@ -273,6 +273,10 @@ class NetConfig:
     # The paper's one Q per vertex ("q"), or "dueling": a graph value V from the current-pose
     # and mean embeddings plus per-vertex advantages, centred on the allowed frontiers.
     head: str = spec("q", choices=("q", "dueling"))
+    # The paper's vertex features with the frontier kind ("paper"), or "landmarks": besides them,
+    # per vertex, log(1 + the known landmarks within the sonar range) and 1 / (1 + d /
+    # edge_scale), d the distance to the nearest known landmark (docs/training.md).
+    features: str = spec("paper", choices=("paper", "landmarks"))
 
 
 @dataclass

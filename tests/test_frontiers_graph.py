@@ -80,6 +80,12 @@ def test_graph_invariants(nf_run):
         assert np.all(x[fm, 2] == TYPE_FRONTIER) and np.all(x[~fm, 2] != TYPE_FRONTIER)
         assert set(np.unique(x[:, 2])) <= {TYPE_CURRENT, TYPE_FRONTIER, TYPE_OTHER}
         assert fm.sum() == len(obs.frontiers) == len(g.action_mask) == len(g.frontier_kind)
+        # the landmark rows: the known landmarks' estimates, between the poses and the frontiers
+        lm = np.flatnonzero(g.landmark_mask)
+        assert len(lm) == len(obs.landmark_xy) and not (g.landmark_mask & fm).any()
+        if len(lm):
+            assert lm.tolist() == list(range(lm[0], lm[0] + len(lm))) and lm[-1] + 1 == fm.argmax()
+            np.testing.assert_allclose(g.pos[lm], obs.landmark_xy, atol=1e-4)
         np.testing.assert_allclose(g.pos[fm], obs.frontiers.xy, atol=1e-4)
         # features: distance to the current pose, covariance trace > 0
         np.testing.assert_allclose(x[:, 0], np.linalg.norm(g.pos - g.pos[0],

@@ -8,8 +8,8 @@ import torch
 from torch_geometric.data import Batch, Data
 
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, QNetwork, Transition,
-                                     edge_weights, greedy_actions, masked_frontier_q,
-                                     normalise_features, prepare, td_targets)
+                                     edge_weights, greedy_actions, landmark_features,
+                                     masked_frontier_q, normalise_features, prepare, td_targets)
 from pipeline.config import load_config
 from pipeline.mapping.graph import ExplorationGraph
 from pipeline.sim.reward import RewardParams, reward
@@ -40,7 +40,8 @@ def _raw_graph(n_other: int, n_frontier: int, rng, mask=None,
     pos[:, 0] = x[:, 0]
     return ExplorationGraph(x=x, edge_index=ei, edge_weight=np.r_[x[1:, 0], x[1:, 0]],
                             edge_type=np.zeros(ei.shape[1], np.int64), pos=pos, frontier_mask=fm,
-                            action_mask=am, frontier_kind=np.zeros(n_frontier, np.int64))
+                            landmark_mask=np.zeros(N, bool), action_mask=am,
+                            frontier_kind=np.zeros(n_frontier, np.int64))
 
 
 def _dense_adjacency(raw: ExplorationGraph) -> tuple[np.ndarray, np.ndarray]:
@@ -78,6 +79,42 @@ def test_prepared_adjacency_is_the_symmetric_normalised_weighted_adjacency():
         torch.tensor(raw.frontier_kind)).numpy())
     assert torch.equal(g.frontier_mask, torch.tensor(raw.frontier_mask))
     assert torch.equal(edge_weights(torch.tensor([0.0, 5.0]), 5.0), torch.tensor([1.0, 0.5]))
+
+
+def test_landmark_features_count_and_nearness_against_a_loop():
+    """`landmark_features`: per vertex, log(1 + landmarks within the radius, boundary included)
+    and 1 / (1 + nearest landmark distance / scale), computed pair by pair; zeros with none."""
+    rng = np.random.default_rng(11)
+    pos = rng.uniform(0, 20, (9, 2))
+    mask = np.zeros(9, bool)
+    mask[[2, 5, 6]] = True
+    pos[0] = pos[2] + [3.0, 4.0]   # exactly at the radius (5 m) of landmark 2
+    got = landmark_features(pos, mask, 5.0, 2.0)
+    for i, p in enumerate(pos):
+        d = [float(np.hypot(*(p - pos[j]))) for j in np.flatnonzero(mask)]
+        assert got[i, 0] == pytest.approx(np.log(1 + sum(x <= 5.0 for x in d)))
+        assert got[i, 1] == pytest.approx(1 / (1 + min(d) / 2.0))
+    assert got[0, 0] >= np.log(2) and got[2, 1] == 1.0
+    assert np.array_equal(landmark_features(pos, np.zeros(9, bool), 5.0, 2.0), np.zeros((9, 2)))
+
+
+def test_landmark_feature_variant_appends_two_columns_and_runs():
+    """features="landmarks": the paper's columns unchanged, then `landmark_features` of the
+    vertex positions; the network takes the wider input."""
+    rng = np.random.default_rng(12)
+    raw = _raw_graph(4, 3, rng)
+    raw = dataclasses.replace(raw, landmark_mask=np.r_[False, True, False, True, False,
+                                                       np.zeros(3, bool)])
+    net = dataclasses.replace(NET, features="landmarks", landmark_radius=4.0)
+    g, base = prepare(raw, net), prepare(raw, NET)
+    assert g.x.shape == (raw.num_nodes, base.x.shape[1] + 2)
+    assert torch.equal(g.x[:, :-2], base.x)
+    np.testing.assert_allclose(g.x[:, -2:].numpy(), landmark_features(
+        raw.pos, raw.landmark_mask, 4.0, net.edge_scale), rtol=1e-6)
+    with torch.no_grad():
+        assert QNetwork(net)(g).shape == (raw.num_nodes,)
+    with pytest.raises(RuntimeError):
+        QNetwork(NET)(g)
 
 
 def test_network_is_relu_of_normalised_adjacency_products_and_batches_block_diagonally():

@@ -20,9 +20,11 @@ from torch_geometric.nn import GCNConv
 from torch_geometric.nn.conv.gcn_conv import gcn_norm
 from torch_geometric.utils import scatter
 
+from pipeline.geometry import norms
 from pipeline.mapping.graph import N_EDGE_TYPES, ExplorationGraph
 
 N_INPUT = 8  # dist, log trace, one-hot type (current, frontier, other), one-hot frontier kind
+N_LANDMARK_INPUT = 2  # features="landmarks": the known landmarks near each vertex
 SELF_LOOP = N_EDGE_TYPES   # the typed layers' type of the normalised adjacency's self-loops
 N_TYPES = N_EDGE_TYPES + 1  # the typed layers' blocks: every edge type and the self-loops
 
@@ -45,6 +47,25 @@ def normalise_features(x: torch.Tensor, dist_scale: float, trace_scale: float,
                       kind], 1)
 
 
+def landmark_features(pos: np.ndarray, landmark_mask: np.ndarray, radius: float,
+                      scale: float) -> np.ndarray:
+    """(N, 2) per vertex at `pos`: log(1 + the number of known landmarks within `radius` m),
+    and 1 / (1 + d / scale), d the distance to the nearest known landmark (0 when none is
+    known): how much a robot there would see of the landmarks that anchor its map."""
+    lm = pos[landmark_mask]
+    out = np.zeros((len(pos), 2))
+    if len(lm):
+        d = norms(pos[:, None, :] - lm[None, :, :])
+        out[:, 0] = np.log1p((d <= radius).sum(1))
+        out[:, 1] = 1.0 / (1.0 + d.min(1) / scale)
+    return out
+
+
+def n_inputs(p: "NetParams") -> int:
+    """The network's input width under `p.features`."""
+    return N_INPUT + (N_LANDMARK_INPUT if p.features == "landmarks" else 0)
+
+
 def edge_weights(distance: torch.Tensor, scale: float) -> torch.Tensor:
     """Adjacency weight of an edge of Euclidean length d: 1 / (1 + d / scale), so near vertices
     couple strongly and far ones weakly (the graph's edges are weighted by distance)."""
@@ -60,6 +81,8 @@ class NetParams:
     edge_scale: float
     conv: str = "gcn"   # "gcn" (the paper's), or "typed": one linear map per edge type
     head: str = "q"     # "q" (one Q per vertex), or "dueling": V(graph) + A(vertex) - mean A
+    features: str = "paper"   # "paper" (N_INPUT), or "landmarks": + `landmark_features`
+    landmark_radius: float = 7.5   # m, the radius `landmark_features` counts within
 
 
 def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
@@ -73,6 +96,9 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
     x = normalise_features(torch.as_tensor(graph.x, dtype=torch.float32), p.dist_scale,
                            p.trace_scale, frontier_mask,
                            torch.as_tensor(graph.frontier_kind, dtype=torch.int64))
+    if p.features == "landmarks":
+        extra = landmark_features(graph.pos, graph.landmark_mask, p.landmark_radius, p.edge_scale)
+        x = torch.cat([x, torch.as_tensor(extra, dtype=torch.float32)], 1)
     w = edge_weights(torch.as_tensor(graph.edge_weight, dtype=torch.float32), p.edge_scale)
     ei, w = gcn_norm(torch.as_tensor(graph.edge_index, dtype=torch.int64), w, n, improved=True,
                      add_self_loops=True)
@@ -361,7 +387,7 @@ class QNetwork(nn.Module):
     def __init__(self, p: NetParams):
         super().__init__()
         self.p = p
-        dims = [N_INPUT] + [p.hidden] * p.layers
+        dims = [n_inputs(p)] + [p.hidden] * p.layers
         # the symmetric normalisation is done once per graph by `prepare`, so the layers skip it
         self.typed = p.conv == "typed"
         self.convs = nn.ModuleList(

@@ -55,7 +55,7 @@ def learner_reward_params(cfg: Config) -> RewardParams:
 
 
 def net_params(cfg: Config) -> NetParams:
-    return params_from(NetParams, cfg.train.net)
+    return params_from(NetParams, cfg.train.net, landmark_radius=cfg.sim.sonar.max_range)
 
 
 def dqn_params(cfg: Config) -> DQNParams:

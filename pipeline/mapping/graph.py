@@ -36,6 +36,7 @@ class ExplorationGraph:
     edge_type: np.ndarray      # (E,) int64: EDGE_* of each edge
     pos: np.ndarray            # (N, 2) vertex positions, m (world frame, estimated)
     frontier_mask: np.ndarray  # (N,) bool: frontier vertices
+    landmark_mask: np.ndarray  # (N,) bool: known-landmark vertices
     action_mask: np.ndarray    # (F,) bool: frontiers the action mask allows
     frontier_kind: np.ndarray  # (F,) int64: EXPLORATION, REVISIT or RENDEZVOUS
 
@@ -109,8 +110,10 @@ def build_graph(g: GraphInput) -> ExplorationGraph:
     x = np.column_stack([norms(xy - cur), trace, vtype])
     mask = np.zeros(N, bool)
     mask[fr0:] = True
+    landmarks = np.zeros(N, bool)
+    landmarks[lm0:fr0] = True
     return ExplorationGraph(
         x=x, edge_index=np.stack([np.r_[s, d], np.r_[d, s]]), edge_weight=np.r_[w, w],
-        edge_type=np.r_[et, et], pos=xy, frontier_mask=mask,
+        edge_type=np.r_[et, et], pos=xy, frontier_mask=mask, landmark_mask=landmarks,
         action_mask=np.asarray(g.frontiers.allowed, bool),
         frontier_kind=np.asarray(g.frontiers.kind, np.int64))
