@@ -38,6 +38,8 @@ def test_override_applies():
     ("maps.min_spacing=0.9", "maps.min_spacing = 0.9: must exceed twice"),
     ("maps.size=inf", "maps.size = inf"),
     ("maps.count", "overrides are written key=value"),
+    ("train.net.features=lm",
+     "train.net.features = 'lm': allowed values are one of paper, landmarks"),
 ])
 def test_bad_values_name_the_key(override, needle):
     with pytest.raises(ConfigError) as err:
