@@ -329,6 +329,10 @@ class DQNConfig:
     # accuracy gain can pay for a revisit; the training log's returns are the learner's, the
     # held-out, validation and evaluation returns the paper's (docs/training.md).
     incre_scale: float = spec(1.0, ge=0.0)
+    # Ours (0: the paper's reward): the learner's reward also gets k (sigma_prev - sigma) per
+    # transition, k per metre of the robot's map RMSE, so the shaped return charges the final
+    # error (pipeline/sim/reward.py); training episodes only, like incre_scale.
+    sigma_shaping: float = spec(0.0, ge=0.0)
 
 
 @dataclass

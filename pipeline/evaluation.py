@@ -47,7 +47,8 @@ class EvalTask:
     sim: SimConfig
     reward: RewardParams
     net: NetParams
-    weights: bytes | None          # the learned policy's state_dict, serialised
+    weights: bytes | tuple | None  # the learned policy's state_dict, serialised (an ensemble:
+    #                                one per training seed, in train.seeds' order)
     params: tuple = ()             # the planner's constants, (name, value) pairs
     train_seed: int | None = None  # the learned policy's training seed
 
@@ -106,6 +107,8 @@ def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: dict[int, byt
     for (method, n, comm, ms, nz), (n_seeds, n_train) in extents(cfg).items():
         policies = [(t, weights[t]) for t in cfg.train.seeds[:n_train] if t in (weights or {})] \
             if methods.is_learned(method) else [(None, None)]
+        if method in methods.ENSEMBLES:   # one policy of every seed's network
+            policies = [(None, tuple(w for _, w in policies))] if policies else []
         setting = NO_COMM if method in methods.NO_COMMUNICATION else comms[comm]
         params = tuple(sorted(methods.planner_params(method, cfg.planners).items()))
         for world in map_sets[ms]:
@@ -123,6 +126,8 @@ def make_policy(task: EvalTask):
     if methods.is_learned(task.method):
         if task.weights is None:
             raise ValueError(f"method {task.method} needs trained weights")
+        if task.method in methods.ENSEMBLES:
+            return methods.build(task.method, q=[load_q(task.net, w) for w in task.weights])
         return methods.build(task.method, q=load_q(task.net, task.weights))
     return methods.build(task.method, seed=task.episode_seed, params=dict(task.params))
 

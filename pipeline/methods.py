@@ -15,6 +15,7 @@ import importlib
 POLICIES = {
     "learned": ("pipeline.agents.training:GreedyPolicy", None),
     "learned_nocomm": ("pipeline.agents.training:GreedyPolicy", None),
+    "learned_ensemble": ("pipeline.agents.training:EnsemblePolicy", None),
     "nearest": ("pipeline.agents.baselines:NearestFrontier", None),
     "random": ("pipeline.agents.baselines:RandomFrontier", None),
     "nearest_revisit": ("pipeline.agents.baselines:NearestRevisit", "nearest_revisit"),
@@ -24,6 +25,9 @@ POLICIES = {
 }
 # Methods that act without any communication (the evaluation forces drop = 1 for them).
 NO_COMMUNICATION = ("learned_nocomm",)
+# Learned methods that act on every training seed's network at once (one episode, not one per
+# seed; they get the list of networks).
+ENSEMBLES = ("learned_ensemble",)
 
 
 def is_learned(name: str) -> bool:
@@ -38,8 +42,8 @@ def planner_params(name: str, planners) -> dict:
 
 
 def build(name: str, q=None, seed: int = 0, params: dict | None = None):
-    """A fresh policy object for method `name` (q: the trained Q-network for learned ones;
-    params: its planner constants, `planner_params`)."""
+    """A fresh policy object for method `name` (q: the trained Q-network for learned ones, the
+    list of them for an ensemble; params: its planner constants, `planner_params`)."""
     target, _ = POLICIES[name]
     kwargs = dict(params or {})
     module, cls = target.split(":")

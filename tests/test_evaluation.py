@@ -63,6 +63,44 @@ def test_a_sweep_runs_the_episode_and_training_seeds_it_asks_for(smoke):
     assert seeds == {4, 2}   # the first two of train.seeds, in its order
 
 
+def test_an_ensemble_runs_once_per_episode_with_every_seeds_weights(smoke):
+    cfg = load_config("smoke", ["train.seeds=[4,2,7]", "evaluate.seeds=2", "evaluate.sweeps=[]",
+                                "evaluate.methods=[learned,learned_ensemble]"])
+    sets = {"main": generate_maps(cfg.maps)}
+    weights = {s: bytes([s]) for s in (2, 4, 7)}
+    ens = [t for t in grid(cfg, sets, weights, reward_params(cfg), net_params(cfg))
+           if t.method == "learned_ensemble"]
+    assert len(ens) == 2 * cfg.maps.count
+    assert {t.train_seed for t in ens} == {None}
+    assert {t.weights for t in ens} == {(bytes([4]), bytes([2]), bytes([7]))}   # seeds' order
+
+
+def test_the_ensemble_takes_the_argmax_of_the_mean_q(env):
+    import torch
+    from pipeline.agents.gcn_dqn import QNetwork
+    from pipeline.agents.training import EnsemblePolicy, GreedyPolicy
+    p = net_params(load_config("paper"))
+    torch.manual_seed(0)
+    qs = [QNetwork(p).eval() for _ in range(3)]
+    obs = env.observe(0)
+    chosen = EnsemblePolicy(qs).choose(obs)
+    # the networks disagree here, so a policy of one of them would not pass
+    assert len({GreedyPolicy(q).choose(obs) for q in qs}) == 3
+    assert EnsemblePolicy(qs[:1]).choose(obs) == GreedyPolicy(qs[0]).choose(obs)
+
+    class MeanNet(torch.nn.Module):   # one network whose output is the three networks' mean
+        def __init__(self):
+            super().__init__()
+            self.p = p
+
+        def forward(self, graph):
+            return (qs[0](graph) + qs[1](graph) + qs[2](graph)) / 3
+
+    assert chosen == GreedyPolicy(MeanNet()).choose(obs)
+    with pytest.raises(ValueError, match="at least one"):
+        EnsemblePolicy([])
+
+
 def test_paired_methods_see_the_same_start_and_noise(tasks):
     a = next(t for t in tasks if t.method == "nearest" and t.map_index == 1)
     b = next(t for t in tasks if t.method == "random" and t.map_index == 1)

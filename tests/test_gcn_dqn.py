@@ -624,6 +624,39 @@ def test_the_learners_accuracy_reward_scales_r_incre_in_training_episodes_only()
     assert bonuses.sum() >= 1   # the smoke episode earns r_incre at least once
 
 
+def test_sigma_shaping_charges_each_robots_map_error_from_its_first_decision_to_the_end(
+        paper_world):
+    """train.dqn.sigma_shaping k: every transition also pays k (sigma_prev - sigma), so over an
+    episode of the same decisions each robot's return moves by k (sigma at its first decision -
+    sigma at the end), the telescoped sum; the paper's reward is untouched."""
+    from pipeline.agents.baselines import NearestFrontier
+    from pipeline.agents.training import learner_reward_params, reward_params
+    from pipeline.sim.episode import TeamEnv
+    from pipeline.sim.rollout import run_episode
+    cfg = load_config("paper", ["train.dqn.sigma_shaping=80"])
+    rp, shaped = reward_params(cfg), learner_reward_params(cfg)
+    assert (rp.sigma_shaping, shaped.sigma_shaping) == (0.0, 80.0)
+    assert shaped == dataclasses.replace(rp, r_incre=rp.r_incre * 5.0, sigma_shaping=80.0)
+    assert learner_reward_params(load_config("paper")).sigma_shaping == 0.0
+    assert reward(dataclasses.replace(RP, sigma_shaping=80.0), 2.0, 12.0, 100.0, 300.0, 0.5,
+                  0.47, 0.5) == pytest.approx(reward(RP, 2.0, 12.0, 100.0, 300.0, 0.5, 0.47,
+                                                     0.5) + 80.0 * 0.03)
+    first: dict[int, float] = {}
+
+    def note_first(env, obs, action, k):
+        first.setdefault(obs.robot, float(env.last_errors["sigma"][obs.robot]))
+
+    sim = dataclasses.replace(cfg.sim, episode=dataclasses.replace(cfg.sim.episode,
+                                                                  max_steps=120))
+    runs = [run_episode(TeamEnv(paper_world, sim), NearestFrontier(), seed=5, rp=p,
+                        on_decision=note_first) for p in (rp, dataclasses.replace(rp,
+                                                                          sigma_shaping=80.0))]
+    assert runs[0].decisions == runs[1].decisions
+    want = [80.0 * (first[r] - runs[0].sigma[r]) for r in range(cfg.sim.team_size)]
+    np.testing.assert_allclose(runs[1].returns - runs[0].returns, want, atol=1e-9)
+    assert np.abs(want).max() > 1.0   # the maps' error moved: the test can see the term
+
+
 def test_a_training_episode_the_simulator_cannot_finish_is_logged_not_raised(tmp_path,
                                                                              monkeypatch):
     """gtsam may find a system indeterminate mid-episode: that episode's row says why, its

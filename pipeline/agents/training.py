@@ -50,8 +50,10 @@ def learner_reward_params(cfg: Config) -> RewardParams:
     train.dqn.incre_scale (the greedy episodes of the held-out and validation evidence, and the
     evaluation, pay the paper's, `reward_params`)."""
     rp = reward_params(cfg)
-    scale = cfg.train.dqn.incre_scale
-    return rp if scale == 1.0 else dataclasses.replace(rp, r_incre=rp.r_incre * scale)
+    scale, k = cfg.train.dqn.incre_scale, cfg.train.dqn.sigma_shaping
+    if scale != 1.0:
+        rp = dataclasses.replace(rp, r_incre=rp.r_incre * scale)
+    return rp if k == 0.0 else dataclasses.replace(rp, sigma_shaping=k)
 
 
 def net_params(cfg: Config) -> NetParams:
@@ -102,6 +104,28 @@ class GreedyPolicy:
     def choose(self, obs) -> int:
         g = prepare(obs.graph, self.q.p)
         a, _ = greedy_actions(self.q(g), g)
+        return int(a[0])
+
+
+class EnsemblePolicy:
+    """The training seeds' networks acting as one, greedily: each frontier's Q is the mean of the
+    networks' Q-values (summed in the seeds' order), the masked argmax as `GreedyPolicy`'s."""
+    name = "learned_ensemble"
+
+    def __init__(self, qs: list[torch.nn.Module]):
+        if not qs:
+            raise ValueError("an ensemble needs at least one network")
+        if any(q.p != qs[0].p for q in qs):
+            raise ValueError("the ensemble's networks must share their NetParams")
+        self.qs = list(qs)
+
+    @torch.no_grad()
+    def choose(self, obs) -> int:
+        g = prepare(obs.graph, self.qs[0].p)
+        total = self.qs[0](g)
+        for q in self.qs[1:]:
+            total = total + q(g)
+        a, _ = greedy_actions(total / len(self.qs), g)
         return int(a[0])
 
 

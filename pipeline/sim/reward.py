@@ -9,6 +9,12 @@
 d: distance the robot travelled (m), s: area it explored (m^2), sigma: RMSE of its local SLAM map
 (m), eta: the exploration ratio that ends the episode (the team's).
 
+Beyond the paper, for a learner only: `sigma_shaping` k adds k (sigma_{t-1} - sigma_t) to every
+transition (0, the paper's reward, adds nothing). Over a robot's decisions these terms sum to
+k (sigma_0 - sigma_T): without discounting, the shaped return charges the map's final error
+itself, where r_incre pays only drops above delta_sigma_min and a growing error costs nothing
+until sigma_max.
+
 The paper writes eta_t > eta_min in Eq. 8 and calls eta_min "the minimum final exploration ratio
 for a successful exploration"; the episode ends, and counts as a success, at eta >= eta_min.
 `explored` is that one comparison, used by the reward, the episode's end and the evaluation, so
@@ -29,6 +35,7 @@ class RewardParams:
     alpha: float
     beta: float
     delta_sigma_min: float
+    sigma_shaping: float = 0.0
 
 
 def explored(eta: float, eta_min: float) -> bool:
@@ -39,6 +46,8 @@ def explored(eta: float, eta_min: float) -> bool:
 def reward(p: RewardParams, d_prev: float, d: float, s_prev: float, s: float,
            sigma_prev: float, sigma: float, eta: float) -> float:
     base = p.r_step + p.alpha * (d - d_prev) + p.beta * (s - s_prev)
+    if p.sigma_shaping:
+        base += p.sigma_shaping * (sigma_prev - sigma)
     if sigma > p.sigma_max:
         return base + p.r_end
     if explored(eta, p.eta_min):
