@@ -314,8 +314,9 @@ class DQNConfig:
     margin_end_fraction: float = spec(1.0, ge=0.0, le=1.0)
     # Whose choices the guided exploration and the margin loss follow: "nearest" frontier, or
     # "nearest_revisit" (nearest, but revisiting a landmark while the robot is uncertain, with
-    # planners.nearest_revisit's threshold).
-    demonstrator: str = spec("nearest", choices=("nearest", "nearest_revisit"))
+    # planners.nearest_revisit's threshold), the "em" planner or "nearest_em" (whose choices,
+    # needing the virtual map, the actors record at every decision; planners.em's constants).
+    demonstrator: str = spec("nearest", choices=("nearest", "nearest_revisit", "em", "nearest_em"))
     double: bool = True
     # Proportional prioritised replay (Schaul et al. 2016; off: uniform replay), its priority
     # exponent alpha and importance-sampling exponent beta (rising to 1 over training): the

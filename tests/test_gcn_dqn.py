@@ -895,3 +895,57 @@ def test_curriculum_rounds_collect_on_small_maps_until_their_decisions(tmp_path)
     assert plain.round_tasks()[0].cfg is plain.cfg
     done = train(cfg, tmp_path / "c", progress=False)
     assert done.decisions >= 120 and done.dqn.updates > 0
+
+
+def test_a_demonstrator_without_from_graph_is_recorded_by_the_actors_on_each_transitions_state():
+    """train.dqn.demonstrator=em: EM reads the virtual map, so the actors record its choice at
+    every decision and the learner's margin labels are those records, each the choice EM makes on
+    that transition's own decision (the record follows the graph it was made on). Recording a
+    demonstrator that can read a stored graph gives its `from_graph` labels exactly."""
+    from pipeline.agents.baselines import NearestFrontier
+    from pipeline.agents.em import EMPlanner
+    from pipeline.agents.training import (ActorTask, EpsilonGreedy, Trainer, collect_episode,
+                                          demonstrator_policy, labels_at_collection, load_q,
+                                          net_params)
+    from pipeline.sim.episode import TeamEnv
+    from pipeline.sim.rollout import run_episode
+    from pipeline.agents.training import learner_reward_params, training_world
+    from pipeline.methods import planner_params
+    assert isinstance(demonstrator_policy(load_config("paper_em")), EMPlanner)
+    assert labels_at_collection(load_config("paper_em"))
+    assert not labels_at_collection(load_config("paper"))          # nearest: read from graphs
+    assert not labels_at_collection(load_config("smoke", ["train.dqn.demonstrator=em"]))  # no margin
+    cfg = load_config("smoke", ["train.dqn.demonstrator=em", "train.dqn.n_step=1",
+                                "train.dqn.margin_weight=0.1", "train.dqn.explore_guide=0.0"])
+    tr = Trainer(cfg, 0)
+    res = collect_episode(ActorTask(cfg, 0, 0, 0.5, tr.published))
+    assert res.guides is not None and len(res.guides) == len(res.transitions) > 10
+    # every decision again, EM asked on the very observation the actor saw
+    seen = []
+
+    class Spy(EMPlanner):
+        def choose(self, obs):
+            a = super().choose(obs)
+            seen.append((obs.graph, a))
+            return a
+    labels: dict = {}
+    actor = EpsilonGreedy(load_q(net_params(cfg), tr.published), 0.5, 0.0,
+                          np.random.default_rng([0, 2, 0]), Spy(**planner_params("em", cfg.planners)),
+                          labels)
+    got = []
+    run_episode(TeamEnv(training_world(cfg, 0), cfg.sim), actor, seed=0,
+                rp=learner_reward_params(cfg), on_transition=got.append)
+    by_graph = {id(g): a for g, a in seen}
+    assert [by_graph[id(t.state)] for t in got] == res.guides
+    assert any(t.action != g for t, g in zip(res.transitions, res.guides))   # epsilon 0.5 departs
+    tr.absorb([res])
+    assert [t.guide for t in tr.buffer.items] == res.guides
+    # the recording itself, checked against a demonstrator that can be read from the graph
+    labels = {}
+    actor = EpsilonGreedy(load_q(net_params(cfg), tr.published), 0.5, 0.0,
+                          np.random.default_rng(1), NearestFrontier(), labels)
+    got = []
+    run_episode(TeamEnv(training_world(cfg, 1), cfg.sim), actor, seed=1,
+                rp=learner_reward_params(cfg), on_transition=got.append)
+    assert [labels[id(t.state)] for t in got] == [NearestFrontier().from_graph(t.state)
+                                                  for t in got]

@@ -132,18 +132,31 @@ class EnsemblePolicy:
 class EpsilonGreedy:
     """The actor's policy: epsilon-greedy over the allowed frontiers of the Q-network's graph, an
     exploratory decision following the guide (a planner; nearest frontier unless given) with
-    probability explore_guide."""
+    probability explore_guide. With `labels` (a dict) the guide's choice at every decision is
+    kept there by id of the decision's graph: the margin loss's labels for a demonstrator that
+    cannot read its choice from a stored graph (EM needs the virtual map)."""
 
     def __init__(self, q: torch.nn.Module, epsilon: float, explore_guide: float,
-                 rng: np.random.Generator, guide=None):
+                 rng: np.random.Generator, guide=None, labels: dict | None = None):
         self.q, self.eps, self.explore_guide, self.rng = q, epsilon, explore_guide, rng
         self.guide = NearestFrontier() if guide is None else guide
+        self.labels = labels
 
     @torch.no_grad()
     def choose(self, obs) -> int:
-        guide = self.guide.choose(obs) if self.explore_guide > 0 else None
+        guide = self.guide.choose(obs) \
+            if self.explore_guide > 0 or self.labels is not None else None
+        if self.labels is not None:
+            self.labels[id(obs.graph)] = int(guide)
         return epsilon_greedy(self.q, prepare(obs.graph, self.q.p), self.eps, self.rng,
                               self.explore_guide, guide)
+
+
+def labels_at_collection(cfg: Config) -> bool:
+    """Whether the actors record the demonstrator's choices for the margin loss: when it is on
+    and the demonstrator cannot read them from a stored graph (no `from_graph`)."""
+    return cfg.train.dqn.margin_weight > 0 and \
+        not hasattr(demonstrator_policy(cfg), "from_graph")
 
 
 def weights_bytes(q: torch.nn.Module) -> bytes:
@@ -174,6 +187,9 @@ class EpisodeData:
     epsilon: float
     transitions: list   # RobotTransition, in the order they completed (numpy graphs)
     summary: dict       # the log row's episode fields
+    # The demonstrator's choice in each transition's state, recorded by the actor
+    # (`labels_at_collection`); None: the learner reads it from the stored graph.
+    guides: list[int] | None = None
 
 
 def episode_error(err: Exception) -> str:
@@ -197,8 +213,9 @@ def collect_episode(task: ActorTask) -> EpisodeData:
     torch.set_num_threads(1)
     cfg, e = task.cfg, task.episode
     rng = np.random.default_rng([task.seed, 2, e])
+    labels = {} if labels_at_collection(cfg) else None
     policy = EpsilonGreedy(load_q(net_params(cfg), task.weights), task.epsilon,
-                           cfg.train.dqn.explore_guide, rng, demonstrator_policy(cfg))
+                           cfg.train.dqn.explore_guide, rng, demonstrator_policy(cfg), labels)
     transitions: list = []
     try:
         s = run_episode(TeamEnv(training_world(cfg, e), cfg.sim), policy, seed=e,
@@ -210,7 +227,8 @@ def collect_episode(task: ActorTask) -> EpisodeData:
                **{f"return_{r}": float(v) for r, v in enumerate(s.returns)},
                "eta": s.eta, "sigma": float(s.sigma.max()), "rmse_pose": s.rmse_pose,
                "distance": float(s.distance.sum()), "why": s.why}
-    return EpisodeData(e, task.epsilon, transitions, summary)
+    guides = None if labels is None else [labels[id(tr.state)] for tr in transitions]
+    return EpisodeData(e, task.epsilon, transitions, summary, guides)
 
 
 class Trainer:
@@ -279,9 +297,10 @@ class Trainer:
                 if hit is None:
                     hit = prepared[id(graph)] = (graph, prepare(graph, self.dqn.q.p))
                 return hit[1]
-            for tr in res.transitions:
+            for i, tr in enumerate(res.transitions):
                 nxt = None if tr.next_state is None else view(tr.next_state)
-                guide = self.demonstrator.from_graph(tr.state) if self.p.margin_weight > 0 else -1
+                guide = -1 if self.p.margin_weight == 0 else res.guides[i] \
+                    if res.guides is not None else self.demonstrator.from_graph(tr.state)
                 one = Transition(view(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
                                  tr.terminated, transition_discount(self.p, tr.steps), guide)
                 for t in nstep.push(tr.robot, one):

@@ -36,8 +36,8 @@ from pipeline.parallel import make_executor
 CHECKPOINT = "checkpoint.pt"
 # The code a training run executes (the policy classes the evaluation alone uses stay out, so
 # changing a planner does not retrain).
-LEARNER_CODE = ("agents/training.py", "agents/gcn_dqn.py", "agents/baselines.py", "sim",
-                "mapping", "noise.py", "geometry.py", "analysis/learning.py")
+LEARNER_CODE = ("agents/training.py", "agents/gcn_dqn.py", "agents/baselines.py", "agents/em.py",
+                "methods.py", "sim", "mapping", "noise.py", "geometry.py", "analysis/learning.py")
 
 
 def _save(obj, path: Path) -> None:
@@ -133,9 +133,9 @@ NOT_READ = ("maps.count", "maps.base_seed")
 # How the work is executed: never changes the weights.
 EXECUTION = ("train.executor", "train.workers", "train.scheduler")
 
-# The demonstrator's constants (train.dqn.demonstrator: nearest_revisit's threshold and radius):
-# the actors' guide and the margin loss's labels follow them.
-SECTIONS = ("maps", "sim", "train", "planners.nearest_revisit")
+# The demonstrators' constants (train.dqn.demonstrator: nearest_revisit's threshold and radius,
+# EM's weights): the actors' guide and the margin loss's labels follow them.
+SECTIONS = ("maps", "sim", "train", "planners.nearest_revisit", "planners.em", "planners.nearest_em")
 
 STAGE = Stage(name="train", area="results", sections=SECTIONS, inputs=(),
               code=("stages/train.py", *LEARNER_CODE),
