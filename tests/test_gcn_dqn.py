@@ -442,7 +442,7 @@ def test_training_killed_mid_run_resumes_to_the_same_weights(tmp_path):
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=str(root))
     args = [sys.executable, "-m", "pipeline", "train", "--config", "smoke",
-            "train.decisions=400", "train.checkpoint_every=2"]
+            "train.decisions=200", "train.checkpoint_every=1"]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     whole.mkdir()
     killed.mkdir()
