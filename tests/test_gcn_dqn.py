@@ -905,12 +905,12 @@ def test_a_demonstrator_without_from_graph_is_recorded_by_the_actors_on_each_tra
     from pipeline.agents.baselines import NearestFrontier
     from pipeline.agents.em import EMPlanner
     from pipeline.agents.training import (ActorTask, EpsilonGreedy, Trainer, collect_episode,
-                                          demonstrator_policy, labels_at_collection, load_q,
-                                          net_params)
+                                          demonstrator_policy, labels_at_collection,
+                                          learner_reward_params, load_q, net_params,
+                                          training_world)
+    from pipeline.methods import planner_params
     from pipeline.sim.episode import TeamEnv
     from pipeline.sim.rollout import run_episode
-    from pipeline.agents.training import learner_reward_params, training_world
-    from pipeline.methods import planner_params
     assert isinstance(demonstrator_policy(load_config("paper_em")), EMPlanner)
     assert labels_at_collection(load_config("paper_em"))
     assert not labels_at_collection(load_config("paper"))          # nearest: read from graphs
@@ -929,9 +929,9 @@ def test_a_demonstrator_without_from_graph_is_recorded_by_the_actors_on_each_tra
             seen.append((obs.graph, a))
             return a
     labels: dict = {}
+    spy = Spy(**planner_params("em", cfg.planners))
     actor = EpsilonGreedy(load_q(net_params(cfg), tr.published), 0.5, 0.0,
-                          np.random.default_rng([0, 2, 0]), Spy(**planner_params("em", cfg.planners)),
-                          labels)
+                          np.random.default_rng([0, 2, 0]), spy, labels)
     got = []
     run_episode(TeamEnv(training_world(cfg, 0), cfg.sim), actor, seed=0,
                 rp=learner_reward_params(cfg), on_transition=got.append)
