@@ -912,9 +912,11 @@ def test_a_demonstrator_without_from_graph_is_recorded_by_the_actors_on_each_tra
     from pipeline.sim.episode import TeamEnv
     from pipeline.sim.rollout import run_episode
     assert isinstance(demonstrator_policy(load_config("paper_em")), EMPlanner)
-    assert labels_at_collection(load_config("paper_em"))
-    assert not labels_at_collection(load_config("paper"))          # nearest: read from graphs
-    assert not labels_at_collection(load_config("smoke", ["train.dqn.demonstrator=em"]))  # no margin
+    def records(cfg):
+        return labels_at_collection(cfg, demonstrator_policy(cfg))
+    assert records(load_config("paper_em"))
+    assert not records(load_config("paper"))          # nearest: read from graphs
+    assert not records(load_config("smoke", ["train.dqn.demonstrator=em"]))  # no margin
     cfg = load_config("smoke", ["train.dqn.demonstrator=em", "train.dqn.n_step=1",
                                 "train.dqn.margin_weight=0.1", "train.dqn.explore_guide=0.0"])
     tr = Trainer(cfg, 0)

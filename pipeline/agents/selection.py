@@ -15,13 +15,9 @@ counted in `validation_failed`.
 
 import numpy as np
 import pandas as pd
-import torch
 
-from pipeline.agents.training import (HeldoutTask, GreedyPolicy, load_q, net_params,
-                                      reward_params, training_world)
+from pipeline.agents.training import HeldoutTask, heldout_summary
 from pipeline.config import Config
-from pipeline.sim.episode import TeamEnv
-from pipeline.sim.rollout import run_episode
 
 CRITERIA = ("return", "return_pose")
 NAN3 = (float("nan"),) * 3
@@ -31,13 +27,8 @@ def validation_episode(task: HeldoutTask) -> tuple[float, float, float]:
     """(mean return over the robots, pose RMSE, landmark RMSE at the end) of the greedy policy of
     `task.weights` on one episode (an executor task); NaNs when the simulator failed. The return
     is the one `training.heldout_episode` gives for the same task."""
-    torch.set_num_threads(1)
-    cfg = task.cfg
-    policy = GreedyPolicy(load_q(net_params(cfg), task.weights))
-    env = TeamEnv(training_world(cfg, task.map_index, task.base_seed), cfg.sim)
-    try:
-        s = run_episode(env, policy, seed=task.episode_seed, rp=reward_params(cfg))
-    except Exception:   # an episode the simulator could not finish: recorded as failed
+    s = heldout_summary(task)
+    if s is None:       # an episode the simulator could not finish: recorded as failed
         return NAN3
     return float(s.returns.mean()), float(s.rmse_pose), float(s.rmse_landmark)
 

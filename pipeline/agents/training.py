@@ -152,11 +152,11 @@ class EpsilonGreedy:
                               self.explore_guide, guide)
 
 
-def labels_at_collection(cfg: Config) -> bool:
+def labels_at_collection(cfg: Config, demonstrator) -> bool:
     """Whether the actors record the demonstrator's choices for the margin loss: when it is on
-    and the demonstrator cannot read them from a stored graph (no `from_graph`)."""
-    return cfg.train.dqn.margin_weight > 0 and \
-        not hasattr(demonstrator_policy(cfg), "from_graph")
+    and the demonstrator (`demonstrator_policy`) cannot read them from a stored graph (no
+    `from_graph`)."""
+    return cfg.train.dqn.margin_weight > 0 and not hasattr(demonstrator, "from_graph")
 
 
 def weights_bytes(q: torch.nn.Module) -> bytes:
@@ -213,9 +213,10 @@ def collect_episode(task: ActorTask) -> EpisodeData:
     torch.set_num_threads(1)
     cfg, e = task.cfg, task.episode
     rng = np.random.default_rng([task.seed, 2, e])
-    labels = {} if labels_at_collection(cfg) else None
+    demonstrator = demonstrator_policy(cfg)
+    labels = {} if labels_at_collection(cfg, demonstrator) else None
     policy = EpsilonGreedy(load_q(net_params(cfg), task.weights), task.epsilon,
-                           cfg.train.dqn.explore_guide, rng, demonstrator_policy(cfg), labels)
+                           cfg.train.dqn.explore_guide, rng, demonstrator, labels)
     transitions: list = []
     try:
         s = run_episode(TeamEnv(training_world(cfg, e), cfg.sim), policy, seed=e,
@@ -299,15 +300,23 @@ class Trainer:
                 return hit[1]
             for i, tr in enumerate(res.transitions):
                 nxt = None if tr.next_state is None else view(tr.next_state)
-                guide = -1 if self.p.margin_weight == 0 else res.guides[i] \
-                    if res.guides is not None else self.demonstrator.from_graph(tr.state)
                 one = Transition(view(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
-                                 tr.terminated, transition_discount(self.p, tr.steps), guide)
+                                 tr.terminated, transition_discount(self.p, tr.steps),
+                                 self.margin_label(res, i))
                 for t in nstep.push(tr.robot, one):
                     self.buffer.add(t)
             for t in nstep.flush():        # truncated episodes leave tails behind
                 self.buffer.add(t)
         self._unstored = []
+
+    def margin_label(self, res: EpisodeData, i: int) -> int:
+        """The demonstrator's choice in transition i's state for the margin loss: the actor's
+        record where it kept one, else read from the stored graph; -1 with the loss off."""
+        if self.p.margin_weight == 0:
+            return -1
+        if res.guides is not None:
+            return res.guides[i]
+        return self.demonstrator.from_graph(res.transitions[i].state)
 
     def publish(self) -> None:
         self.published = weights_bytes(self.dqn.q)
@@ -393,19 +402,26 @@ class HeldoutTask:
     episode_seed: int
 
 
-def heldout_episode(task: HeldoutTask) -> float:
-    """Mean return over the robots of one episode (an executor task); NaN when the simulator
-    failed (the comparisons below leave such an episode's pair out)."""
+def heldout_summary(task: HeldoutTask):
+    """The summary of one episode of the greedy policy of `task.weights` (None: random frontier)
+    on a training-distribution map, paid the paper's reward; None when the simulator could not
+    finish it."""
     torch.set_num_threads(1)
     cfg = task.cfg
     policy = RandomFrontier(seed=task.random_seed) if task.weights is None else \
         GreedyPolicy(load_q(net_params(cfg), task.weights))
     env = TeamEnv(training_world(cfg, task.map_index, task.base_seed), cfg.sim)
     try:
-        return float(run_episode(env, policy, seed=task.episode_seed,
-                                 rp=reward_params(cfg)).returns.mean())
-    except Exception:   # an episode the simulator could not finish: no return (NaN)
-        return float("nan")
+        return run_episode(env, policy, seed=task.episode_seed, rp=reward_params(cfg))
+    except Exception:   # recorded by the callers as a failed episode (NaN)
+        return None
+
+
+def heldout_episode(task: HeldoutTask) -> float:
+    """Mean return over the robots of one episode (an executor task); NaN when the simulator
+    failed (the comparisons below leave such an episode's pair out)."""
+    s = heldout_summary(task)
+    return float("nan") if s is None else float(s.returns.mean())
 
 
 def heldout_returns(cfg: Config, weights: bytes | None, n_maps: int, n_seeds: int = 1,

@@ -34,8 +34,9 @@ from pipeline.config import Config
 from pipeline.parallel import make_executor
 
 CHECKPOINT = "checkpoint.pt"
-# The code a training run executes (the policy classes the evaluation alone uses stay out, so
-# changing a planner does not retrain).
+# The code a training run executes: the learner, the planners a demonstrator or the held-out
+# evidence's random baseline is built from (and their registry), the simulator, the mapping. The
+# evaluation's own stages and tables stay out, so changing them does not retrain.
 LEARNER_CODE = ("agents/training.py", "agents/gcn_dqn.py", "agents/baselines.py", "agents/em.py",
                 "methods.py", "sim", "mapping", "noise.py", "geometry.py", "analysis/learning.py")
 
