@@ -430,11 +430,21 @@ class NearestEMConfig(EMConfig):
 
 
 @dataclass
+class LearnedCautiousConfig:
+    # Ours: the learned policy departs from nearest frontier's choice only where its Q-value
+    # leads nearest's by more than this (the network's units, the return x
+    # train.dqn.reward_scale: 0.025 is a return of 1.25 in the paper config); 0.025 had the best
+    # return of 0.005-0.06 on the base cell, which fresh episodes did not keep (docs/training.md).
+    advantage: float = spec(0.025, ge=0.0)
+
+
+@dataclass
 class PlannersConfig:
     cost_utility: CostUtilityConfig = field(default_factory=CostUtilityConfig)
     nearest_revisit: NearestRevisitConfig = field(default_factory=NearestRevisitConfig)
     em: EMConfig = field(default_factory=EMConfig)
     nearest_em: NearestEMConfig = field(default_factory=NearestEMConfig)
+    learned_cautious: LearnedCautiousConfig = field(default_factory=LearnedCautiousConfig)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -128,7 +128,8 @@ def make_policy(task: EvalTask):
             raise ValueError(f"method {task.method} needs trained weights")
         if task.method in methods.ENSEMBLES:
             return methods.build(task.method, q=[load_q(task.net, w) for w in task.weights])
-        return methods.build(task.method, q=load_q(task.net, task.weights))
+        return methods.build(task.method, q=load_q(task.net, task.weights),
+                             params=dict(task.params))
     return methods.build(task.method, seed=task.episode_seed, params=dict(task.params))
 
 

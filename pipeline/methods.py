@@ -16,6 +16,7 @@ POLICIES = {
     "learned": ("pipeline.agents.training:GreedyPolicy", None),
     "learned_nocomm": ("pipeline.agents.training:GreedyPolicy", None),
     "learned_ensemble": ("pipeline.agents.training:EnsemblePolicy", None),
+    "learned_cautious": ("pipeline.agents.training:CautiousPolicy", "learned_cautious"),
     "nearest": ("pipeline.agents.baselines:NearestFrontier", None),
     "random": ("pipeline.agents.baselines:RandomFrontier", None),
     "nearest_revisit": ("pipeline.agents.baselines:NearestRevisit", "nearest_revisit"),

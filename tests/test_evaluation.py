@@ -9,9 +9,10 @@ import pytest
 
 from pipeline.agents.baselines import CostUtility, NearestFrontier
 from pipeline.agents.em import EMPlanner, NearestEM, propagate_straight
-from pipeline.agents.training import net_params, reward_params
+from pipeline.agents.gcn_dqn import QNetwork
+from pipeline.agents.training import GreedyPolicy, net_params, reward_params, weights_bytes
 from pipeline.config import load_config
-from pipeline.evaluation import cells, grid, run_task
+from pipeline.evaluation import cells, grid, make_policy, run_task
 from pipeline.mapping.frontiers import EXPLORATION, REVISIT, Frontiers
 from pipeline.parallel import DaskExecutor, LocalExecutor
 from pipeline.geometry import between1, wrap
@@ -77,8 +78,7 @@ def test_an_ensemble_runs_once_per_episode_with_every_seeds_weights(smoke):
 
 def test_the_ensemble_takes_the_argmax_of_the_mean_q(env):
     import torch
-    from pipeline.agents.gcn_dqn import QNetwork
-    from pipeline.agents.training import EnsemblePolicy, GreedyPolicy
+    from pipeline.agents.training import EnsemblePolicy
     p = net_params(load_config("paper"))
     torch.manual_seed(0)
     qs = [QNetwork(p).eval() for _ in range(3)]
@@ -99,6 +99,51 @@ def test_the_ensemble_takes_the_argmax_of_the_mean_q(env):
     assert chosen == GreedyPolicy(MeanNet()).choose(obs)
     with pytest.raises(ValueError, match="at least one"):
         EnsemblePolicy([])
+
+
+def test_the_cautious_policy_departs_from_nearest_only_by_more_than_its_advantage(env):
+    import torch
+    from pipeline.agents.gcn_dqn import prepare
+    from pipeline.agents.training import CautiousPolicy
+    p = net_params(load_config("paper"))
+    obs = env.observe(0)
+    g = prepare(obs.graph, p)
+    allowed = np.flatnonzero(g.action_mask.numpy())
+    nearest = NearestFrontier().choose(obs)
+    other = int(next(k for k in allowed if k != nearest))
+    rows = torch.nonzero(g.frontier_mask).flatten()
+
+    class Lead(torch.nn.Module):   # Q 0 everywhere, but `other` frontier leads by 0.25
+        def __init__(self):
+            super().__init__()
+            self.p = p
+
+        def forward(self, graph):
+            q = torch.zeros(graph.num_nodes)
+            q[rows[other]] = 0.25
+            return q
+
+    assert CautiousPolicy(Lead(), 0.125).choose(obs) == other
+    assert CautiousPolicy(Lead(), 0.25).choose(obs) == nearest   # by more than, not as much as
+    assert CautiousPolicy(Lead(), 0.5).choose(obs) == nearest
+    # random networks: 0 is the greedy policy, a large advantage is nearest frontier
+    torch.manual_seed(0)
+    qs = [QNetwork(p).eval() for _ in range(3)]
+    assert any(GreedyPolicy(q).choose(obs) != nearest for q in qs)
+    for q in qs:
+        assert CautiousPolicy(q, 0.0).choose(obs) == GreedyPolicy(q).choose(obs)
+        assert CautiousPolicy(q, 1e9).choose(obs) == nearest
+
+
+def test_the_cautious_policy_gets_its_advantage_from_the_config():
+    cfg = load_config("smoke", ["evaluate.methods=[learned_cautious]", "evaluate.sweeps=[]",
+                                "planners.learned_cautious.advantage=0.25"])
+    net = net_params(cfg)
+    w = weights_bytes(QNetwork(net))
+    tasks = grid(cfg, {"main": generate_maps(cfg.maps)}, {s: w for s in cfg.train.seeds},
+                 reward_params(cfg), net)
+    assert tasks and {t.params for t in tasks} == {(("advantage", 0.25),)}
+    assert make_policy(tasks[0]).advantage == 0.25
 
 
 def test_paired_methods_see_the_same_start_and_noise(tasks):

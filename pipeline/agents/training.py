@@ -32,7 +32,7 @@ from pipeline import methods
 from pipeline.agents.baselines import NearestFrontier, RandomFrontier
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, PrioritizedReplay,
                                      QNetwork, ReplayBuffer, Transition, epsilon_greedy,
-                                     greedy_actions, prepare)
+                                     greedy_actions, masked_frontier_q, prepare)
 from pipeline.config import Config, params_from
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
@@ -99,15 +99,20 @@ class GreedyPolicy:
 
     def __init__(self, q: torch.nn.Module):
         self.q = q
+        self.p = q.p
+
+    def vertex_q(self, g) -> torch.Tensor:
+        """The Q-value of every vertex of prepared graph `g`."""
+        return self.q(g)
 
     @torch.no_grad()
     def choose(self, obs) -> int:
-        g = prepare(obs.graph, self.q.p)
-        a, _ = greedy_actions(self.q(g), g)
+        g = prepare(obs.graph, self.p)
+        a, _ = greedy_actions(self.vertex_q(g), g)
         return int(a[0])
 
 
-class EnsemblePolicy:
+class EnsemblePolicy(GreedyPolicy):
     """The training seeds' networks acting as one, greedily: each frontier's Q is the mean of the
     networks' Q-values (summed in the seeds' order), the masked argmax as `GreedyPolicy`'s."""
     name = "learned_ensemble"
@@ -118,15 +123,35 @@ class EnsemblePolicy:
         if any(q.p != qs[0].p for q in qs):
             raise ValueError("the ensemble's networks must share their NetParams")
         self.qs = list(qs)
+        self.p = qs[0].p
 
-    @torch.no_grad()
-    def choose(self, obs) -> int:
-        g = prepare(obs.graph, self.qs[0].p)
+    def vertex_q(self, g) -> torch.Tensor:
         total = self.qs[0](g)
         for q in self.qs[1:]:
             total = total + q(g)
-        a, _ = greedy_actions(total / len(self.qs), g)
-        return int(a[0])
+        return total / len(self.qs)
+
+
+class CautiousPolicy(GreedyPolicy):
+    """The learned policy that departs from nearest frontier's choice only where it is sure: it
+    takes its greedy frontier when that frontier's Q exceeds the nearest exploration frontier's
+    by more than `advantage` (the network's units: the return x train.dqn.reward_scale), nearest
+    frontier's otherwise. 0 is `GreedyPolicy` (but for exact ties, which go to nearest); a large
+    advantage is nearest frontier."""
+    name = "learned_cautious"
+
+    def __init__(self, q: torch.nn.Module, advantage: float = 0.025):
+        super().__init__(q)
+        self.advantage = advantage
+
+    @torch.no_grad()
+    def choose(self, obs) -> int:
+        g = prepare(obs.graph, self.p)
+        q = self.vertex_q(g)
+        a, best = greedy_actions(q, g)
+        qf, _ = masked_frontier_q(q, g)
+        n = NearestFrontier().from_graph(obs.graph)
+        return int(a[0]) if float(best[0] - qf[n]) > self.advantage else n
 
 
 class EpsilonGreedy:
