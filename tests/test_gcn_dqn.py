@@ -912,8 +912,10 @@ def test_a_demonstrator_without_from_graph_is_recorded_by_the_actors_on_each_tra
     from pipeline.sim.episode import TeamEnv
     from pipeline.sim.rollout import run_episode
     assert isinstance(demonstrator_policy(load_config("paper_em")), EMPlanner)
+
     def records(cfg):
         return labels_at_collection(cfg, demonstrator_policy(cfg))
+
     assert records(load_config("paper_em"))
     assert not records(load_config("paper"))          # nearest: read from graphs
     assert not records(load_config("smoke", ["train.dqn.demonstrator=em"]))  # no margin
