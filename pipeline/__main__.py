@@ -16,7 +16,7 @@ from pathlib import Path
 from pipeline.config import ConfigError, available_configs, load_config
 
 COMMANDS = ("maps", "train", "select", "evaluate", "tables", "figures", "all", "status", "diff",
-            "bench", "ship", "ablation")
+            "bench", "ship", "ablation", "headroom")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -127,7 +127,7 @@ def _run(args, cfg, pipe) -> int:
         shipped.ship(cfg, pipe)
         return 0
     if args.command == "all":
-        targets = [list(STAGES)[-1]]  # the last stage needs every other one
+        targets = ["figures"]  # the last stage needs every other one but headroom
     else:
         targets = [args.command]
     for t in targets:
@@ -135,7 +135,11 @@ def _run(args, cfg, pipe) -> int:
             for s in cfg.train.seeds:
                 pipe.ensure(t, with_seed(cfg, s))
         else:
-            pipe.ensure(t, cfg)
+            folder = pipe.ensure(t, cfg)
+            if t == "headroom":
+                print((folder / "table.md").read_text(), end="")
+                print(f"headroom: rows in {folder.relative_to(pipe.root)}/rows.csv",
+                      file=sys.stderr)
     if cfg.figures.docs and "figures" in {n for t in targets for n in pipe.upstream(t, cfg)}:
         docs = pipe.root / "docs" / "figures"
         docs.mkdir(parents=True, exist_ok=True)

@@ -577,6 +577,26 @@ class BenchConfig:
     repeats: int = spec(3, ge=1)
 
 
+# --------------------------------------------------------------------------------------------------
+# headroom: `make headroom`
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class HeadroomConfig:
+    # Nearest frontier with rollout lookahead (`pipeline.headroom`): every `every`-th decision
+    # from decision `start`, each of `candidates` frontiers is tried in `draws` rollouts (the
+    # future noise drawn afresh, nearest frontier after) and the best mean `score` is taken.
+    start: int = spec(3, ge=0)
+    every: int = spec(12, ge=1)
+    candidates: int = spec(3, ge=2, le=16)
+    draws: int = spec(4, ge=1, le=64)
+    score: str = spec("return", choices=("return", "rmse_pose"))
+    # The episodes: the first `maps` maps of the main set, `seeds` episode seeds each (the
+    # evaluation's: evaluate.base_seed), the default team size, perfect communication.
+    maps: int = spec(20, ge=1)
+    seeds: int = spec(1, ge=1)
+    workers: int = spec(0, ge=0, le=256)   # processes, 0 = one per core
+
+
 @dataclass
 class Config:
     # The config's name, set from the file name when loading; used for results/NAME/ folders.
@@ -591,6 +611,7 @@ class Config:
     figures: FiguresConfig = field(default_factory=FiguresConfig)
     diff: DiffConfig = field(default_factory=DiffConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
+    headroom: HeadroomConfig = field(default_factory=HeadroomConfig)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -133,7 +133,8 @@ def make_policy(task: EvalTask):
     return methods.build(task.method, seed=task.episode_seed, params=dict(task.params))
 
 
-def _sim_for(task: EvalTask) -> SimConfig:
+def sim_for(task: EvalTask) -> SimConfig:
+    """The simulation config of a task: its team size, communication and noise setting."""
     c, nz = task.comm, task.noise
     sim = dataclasses.replace(task.sim, team_size=task.team_size, comms=dataclasses.replace(
         task.sim.comms, range=c.range, drop=c.drop, delay=c.delay))
@@ -153,7 +154,7 @@ def run_task(task: EvalTask, policy_factory=make_policy) -> tuple[dict, list[dic
     try:
         torch.set_num_threads(1)
         policy = policy_factory(task)
-        env = TeamEnv(task.world, _sim_for(task))
+        env = TeamEnv(task.world, sim_for(task))
         nearest: list[bool] = []   # per decision: the choice nearest frontier makes there too
         s = run_episode(env, policy, seed=task.episode_seed, rp=task.reward, keep_records=True,
                         on_decision=lambda _env, obs, action, _k: nearest.append(
@@ -208,6 +209,6 @@ def replay(task: EvalTask, decisions: set[int]) -> dict[int, Snapshot]:
                 trajectories=[p[:, :2].copy() for p in poses], pose=obs.pose.copy(),
                 goal=obs.frontiers.xy[action].copy(), kind=int(obs.frontiers.kind[action]))
 
-    run_episode(TeamEnv(task.world, _sim_for(task)), make_policy(task), seed=task.episode_seed,
+    run_episode(TeamEnv(task.world, sim_for(task)), make_policy(task), seed=task.episode_seed,
                 rp=task.reward, on_decision=capture)
     return snaps

@@ -20,7 +20,7 @@ LAYERS = [
     ("pipeline.mapping",),
     ("pipeline.sim",),
     ("pipeline.agents",),
-    ("pipeline.evaluation",),
+    ("pipeline.evaluation", "pipeline.headroom"),
     ("pipeline.cache",),
     ("pipeline.stages",),
     ("pipeline.__main__",),

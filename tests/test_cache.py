@@ -178,9 +178,9 @@ def test_racing_runs_on_one_key_do_not_corrupt(tmp_path, code_root):
 
 # which stages' keys each override moves (the smoke config's grid has a learned method)
 READS = {
-    "maps.count=5": {"maps", "evaluate", "tables", "figures"},
-    "maps.base_seed=7": {"maps", "evaluate", "tables", "figures"},
-    "maps.size=60.0": {"maps", "train", "select", "evaluate", "tables", "figures"},
+    "maps.count=5": {"maps", "evaluate", "tables", "figures", "headroom"},
+    "maps.base_seed=7": {"maps", "evaluate", "tables", "figures", "headroom"},
+    "maps.size=60.0": {"maps", "train", "select", "evaluate", "tables", "figures", "headroom"},
     "train.decisions=123": {"train", "select", "evaluate", "tables", "figures"},
     "select.validation_maps=3": {"select", "evaluate", "tables", "figures"},
     "evaluate.seeds=3": {"evaluate", "tables", "figures"},
@@ -191,8 +191,11 @@ READS = {
     "planners.cost_utility.w_task=5.0": {"evaluate", "tables", "figures"},
     "evaluate.workers=2": set(),
     "evaluate.shipped_dir=elsewhere": set(),
-    "tables.bootstrap=999": {"tables", "figures"},
+    "tables.bootstrap=999": {"tables", "figures", "headroom"},
     "figures.dpi=90": {"figures"},
+    "headroom.draws=2": {"headroom"},
+    "headroom.workers=1": set(),
+    "evaluate.base_seed=5": {"evaluate", "tables", "figures", "headroom"},
 }
 
 

@@ -218,11 +218,11 @@ def test_noise_settings_enter_the_grid_paired():
     assert harsh[0].episode_seed == paper[0].episode_seed
     assert harsh[0].episode_id.endswith("|harsh") and len({t.episode_id for t in tasks}) == \
         len(tasks)
-    from pipeline.evaluation import _sim_for
-    sim = _sim_for(harsh[0])
+    from pipeline.evaluation import sim_for
+    sim = sim_for(harsh[0])
     assert (sim.noise.per_bound, sim.noise.clip, sim.noise.translation) == \
         (1.0, False, "isotropic")
-    assert _sim_for(paper[0]).noise == cfg.sim.noise
+    assert sim_for(paper[0]).noise == cfg.sim.noise
 
 
 def test_baselines_alone_need_no_training(tmp_path):

@@ -114,6 +114,15 @@ class TeamEnv:
         ready = list(range(n))
         return ready, self._info({r: "start" for r in ready})
 
+    def renoise(self, *key: int) -> None:
+        """From now on, draw every sensor's noise and every message drop from streams of
+        (episode seed, `key`) instead of the episode's own: the state so far is kept, the future
+        noise is another one. Lookahead rollouts use it (`pipeline.headroom`)."""
+        streams = np.random.SeedSequence([self.seed, 0x5EED, 1, *map(int, key)]).spawn(
+            3 * self.n + 1)
+        self.true_world.renoise(streams[:3 * self.n])
+        self.knowledge.comms.rng = np.random.default_rng(streams[3 * self.n])
+
     @property
     def t(self) -> int:
         """Simulation steps so far."""

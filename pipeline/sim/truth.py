@@ -33,6 +33,14 @@ class TrueWorld:
         self.truth[:, 0] = world.starts[:n]
         self.distance = np.zeros(n)
 
+    def renoise(self, streams: list[np.random.SeedSequence]) -> None:
+        """Draw the sensors' noise from here on from 3 n new seed sequences (as in `__init__`):
+        the same world and state, another future of noise (`TeamEnv.renoise`)."""
+        n = self.n
+        self.rng_odom = [np.random.default_rng(s) for s in streams[0:n]]
+        self.rng_sonar = [np.random.default_rng(s) for s in streams[n:2 * n]]
+        self.rng_rdv = [np.random.default_rng(s) for s in streams[2 * n:3 * n]]
+
     @property
     def poses(self) -> np.ndarray:
         """(n, 3) the robots' true poses now."""

@@ -3,7 +3,8 @@
 `STAGES` lists them in pipeline order; `pipeline.cache.Pipeline` runs them.
 """
 
-from pipeline.stages import evaluate, figures, maps, select, shipped, tables, train
+from pipeline.stages import evaluate, figures, headroom, maps, select, shipped, tables, train
 
 STAGES = {st.name: st for st in (maps.STAGE, train.STAGE, select.STAGE, shipped.STAGE,
-                                 evaluate.STAGE, tables.STAGE, figures.STAGE)}
+                                 evaluate.STAGE, tables.STAGE, headroom.STAGE,
+                                 figures.STAGE)}
