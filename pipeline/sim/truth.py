@@ -25,17 +25,16 @@ class TrueWorld:
         """`streams`: 3 n seed sequences, per robot for odometry, sonar and rendezvous."""
         self.world, self.n, self.noise, self.planner = world, n, noise, planner
         self.sonar_range = sonar_range
-        self.rng_odom = [np.random.default_rng(s) for s in streams[0:n]]
-        self.rng_sonar = [np.random.default_rng(s) for s in streams[n:2 * n]]
-        self.rng_rdv = [np.random.default_rng(s) for s in streams[2 * n:3 * n]]
+        self.renoise(streams)
         self.t = 0
         self.truth = np.zeros((n, max_steps + 1, 3))
         self.truth[:, 0] = world.starts[:n]
         self.distance = np.zeros(n)
 
     def renoise(self, streams: list[np.random.SeedSequence]) -> None:
-        """Draw the sensors' noise from here on from 3 n new seed sequences (as in `__init__`):
-        the same world and state, another future of noise (`TeamEnv.renoise`)."""
+        """Draw the sensors' noise from here on from `streams`, 3 n seed sequences (per robot for
+        odometry, sonar and rendezvous): at the start, the episode's own; later, another future
+        of noise in the same world and state (`TeamEnv.renoise`)."""
         n = self.n
         self.rng_odom = [np.random.default_rng(s) for s in streams[0:n]]
         self.rng_sonar = [np.random.default_rng(s) for s in streams[n:2 * n]]
