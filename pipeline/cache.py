@@ -219,19 +219,23 @@ class Pipeline:
 
     # -- running ---------------------------------------------------------------------------------
     def ensure(self, name: str, cfg: Config, log=print) -> Path:
-        """Run `name` and what it needs, each only if not cached; the artifact folder of `name`."""
+        """Run `name` and what it needs, each only if not cached; the artifact folder of `name`
+        (the one written or served, under the key computed when its run began, even if a
+        source file was edited while it ran)."""
+        done = {}
         for n in self.upstream(name, cfg):
             for stage, vcfg in self._variants(n, cfg).values():
                 self.ensure(stage, vcfg, log)
-            self._ensure_one(n, cfg, log)
+            done[n] = self._ensure_one(n, cfg, log)
             if self.stages[n].publish:
-                self.publish(n, cfg, log)
-        return self.folder(name, cfg)
+                self.publish(n, cfg, log, src=done[n])
+        return done.get(name) or self.folder(name, cfg)
 
-    def publish(self, name: str, cfg: Config, log=print) -> Path:
-        """Copy a finished stage's files to <root>/<publish>/<config name>/, replacing what was
-        there only once the new copy is complete."""
-        src = self.folder(name, cfg)
+    def publish(self, name: str, cfg: Config, log=print, src: Path | None = None) -> Path:
+        """Copy a finished stage's files (`src`, by default its folder under the current key)
+        to <root>/<publish>/<config name>/, replacing what was there only once the new copy is
+        complete."""
+        src = src or self.folder(name, cfg)
         dst = self.root / self.stages[name].publish / cfg.name
         dst.parent.mkdir(parents=True, exist_ok=True)
         tmp = dst.parent / f".tmp-{cfg.name}-{os.getpid()}-{secrets.token_hex(4)}"

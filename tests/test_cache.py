@@ -67,6 +67,23 @@ def test_code_change_moves_key(tmp_path, code_root):
     assert p.key("up", cfg) != up
 
 
+def test_ensure_returns_the_folder_it_wrote_when_the_source_changes_meanwhile(tmp_path,
+                                                                              code_root):
+    """A source file edited while its stage runs: the run finishes under the key it began with,
+    and `ensure` returns that folder (not the new key's, which does not exist)."""
+    def run(cfg, inputs, out):
+        (code_root / "down.py").write_text("# edited while running\n")
+        (out / "down.txt").write_text("down")
+
+    p = _pipe(tmp_path, code_root)
+    p.stages["down"] = Stage("down", "results", ("bench",), ("up",), ("down.py",), run)
+    cfg = load_config("smoke")
+    began = p.key("down", cfg)
+    folder = p.ensure("down", cfg, log=lambda s: None)
+    assert folder.name == began != p.key("down", cfg)
+    assert (folder / "down.txt").read_text() == "down"
+
+
 def test_real_maps_stage_key_follows_its_source(tmp_path):
     import shutil
     code = tmp_path / "pipeline"

@@ -164,7 +164,8 @@ def test_the_command_writes_rows_and_prints_the_table(tmp_path):
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=str(root))
     args = [sys.executable, "-m", "pipeline", "headroom", "--config", "smoke", "headroom.maps=1",
-            "headroom.draws=2", "headroom.every=6", "headroom.workers=1"]
+            "headroom.draws=2", "headroom.every=10", "headroom.candidates=2",
+            "headroom.workers=1"]
     proc = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
