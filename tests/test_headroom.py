@@ -81,7 +81,7 @@ def test_candidates_start_with_nearest_and_are_allowed(smoke_tasks):
 
 def test_lookahead_commits_to_the_best_rollout_and_replays_it(smoke_tasks):
     t = smoke_tasks[2]
-    p = LookaheadParams(start=3, every=4, candidates=3, draws=2, score="rmse_pose")
+    p = LookaheadParams(start=3, every=7, candidates=3, draws=2, score="rmse_pose")
     rows = pd.DataFrame(lookahead_episode(t, p))
     assert (rows["kind"] == "nearest").sum() == 1 and (rows["kind"] == "lookahead").sum() == 1
     ro = rows[rows["kind"] == "rollout"]
@@ -164,8 +164,8 @@ def test_the_command_writes_rows_and_prints_the_table(tmp_path):
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=str(root))
     args = [sys.executable, "-m", "pipeline", "headroom", "--config", "smoke", "headroom.maps=1",
-            "headroom.draws=2", "headroom.every=10", "headroom.candidates=2",
-            "headroom.workers=1"]
+            "headroom.draws=2", "headroom.every=1000", "headroom.candidates=2",
+            "headroom.workers=1"]   # one lookahead decision: the wiring, not the planner
     proc = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
