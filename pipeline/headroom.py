@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.agents.baselines import nearest_exploration
+from pipeline.agents.baselines import nearest_exploration, preferred_exploration
 from pipeline.evaluation import EvalTask, sim_for
 from pipeline.mapping.frontiers import EXPLORATION, REVISIT
 from pipeline.sim.episode import TeamEnv
@@ -45,8 +45,7 @@ def candidate_frontiers(obs, k: int) -> list[int]:
     allowed revisiting frontier, then the other allowed exploration frontiers by distance."""
     fr = obs.frontiers
     d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
-    first = nearest_exploration(fr, obs.pose)
-    out = [first]
+    out = [preferred_exploration(fr.allowed, fr.kind, d)]   # nearest frontier's choice
     revisit = np.flatnonzero(fr.allowed & (fr.kind == REVISIT))
     if len(revisit):
         out.append(int(revisit[np.argmin(d[revisit])]))
@@ -94,6 +93,12 @@ def _run(task: EvalTask, script: dict[int, int], renoise_at: int | None = None,
     return metrics, seen.get("obs")
 
 
+def _episode(task: EvalTask) -> dict:
+    """The columns that name a row's episode."""
+    return {"map_set": task.map_set, "map": task.map_index, "seed": task.seed_index,
+            "episode_seed": task.episode_seed}
+
+
 def _score(metrics: dict, score: str) -> float:
     return metrics["return_mean"] if score == "return" else -metrics["rmse_pose"]
 
@@ -102,8 +107,7 @@ def lookahead_episode(task: EvalTask, p: LookaheadParams) -> list[dict]:
     """The lookahead planner's episode, nearest frontier's, and every rollout (rows)."""
     if p.score not in SCORES:
         raise ValueError(f"score must be one of {SCORES}, got {p.score!r}")
-    ident = {"map_set": task.map_set, "map": task.map_index, "seed": task.seed_index,
-             "episode_seed": task.episode_seed}
+    ident = _episode(task)
     script: dict[int, int] = {}    # lookahead decision -> the frontier committed to
     nearest: dict[int, int] = {}   # lookahead decision -> nearest frontier's choice there
     rows = []
@@ -138,6 +142,5 @@ def lookahead_or_failure(task: EvalTask, p: LookaheadParams) -> list[dict]:
     try:
         return lookahead_episode(task, p)
     except Exception as err:   # recorded, never raised: a failure is a row, not a gap
-        return [{"map_set": task.map_set, "map": task.map_index, "seed": task.seed_index,
-                 "episode_seed": task.episode_seed, "kind": "failed",
+        return [{**_episode(task), "kind": "failed",
                  "why": f"error: {type(err).__name__}: {err}"}]

@@ -18,7 +18,7 @@ import pandas as pd
 from pipeline.agents.training import net_params, reward_params
 from pipeline.analysis.headroom import headroom_table, probability_better
 from pipeline.cache import Stage
-from pipeline.config import Config
+from pipeline.config import Config, params_from
 from pipeline.evaluation import grid
 from pipeline.headroom import LookaheadParams, lookahead_or_failure
 from pipeline.parallel import LocalExecutor
@@ -36,9 +36,7 @@ def tasks(cfg: Config, worlds: list) -> list:
 
 
 def params(cfg: Config) -> LookaheadParams:
-    h = cfg.headroom
-    return LookaheadParams(start=h.start, every=h.every, candidates=h.candidates, draws=h.draws,
-                           score=h.score)
+    return params_from(LookaheadParams, cfg.headroom)
 
 
 def table_text(cfg: Config, rows: pd.DataFrame) -> str:
