@@ -28,6 +28,18 @@ def sim_with(sim, **episode):
     return dataclasses.replace(sim, episode=dataclasses.replace(sim.episode, **episode))
 
 
+# Training small enough for tests of its machinery (determinism, resume, workers, kills): the
+# smoke config on maps of the smoke evaluation's tiny set, 100 decisions in rounds of 4 episodes,
+# updates from the 32nd transition (about 80 of them, 5 rounds).
+QUICK_TRAINING = ("maps.size=24.0", "maps.landmarks=2", "train.decisions=100",
+                  "train.episodes_per_round=4", "train.dqn.learning_starts=32")
+
+
+def quick_training(*overrides: str):
+    """The smoke config with QUICK_TRAINING and `overrides` (later ones win)."""
+    return load_config("smoke", [*QUICK_TRAINING, *overrides])
+
+
 @pytest.fixture(scope="session")
 def smoke_outputs(tmp_path_factory):
     """The smoke pipeline end to end (the end-to-end test), in a fresh root; tests that change

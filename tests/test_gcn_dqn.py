@@ -13,6 +13,7 @@ from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, QNetwork, Transi
 from pipeline.config import load_config
 from pipeline.mapping.graph import ExplorationGraph
 from pipeline.sim.reward import RewardParams, reward
+from tests.conftest import QUICK_TRAINING, quick_training
 
 NET = NetParams(hidden=16, layers=2, dist_scale=10.0, trace_scale=0.1, edge_scale=5.0)
 
@@ -307,17 +308,17 @@ def _weights(trainer):
     return [p.detach().clone() for p in trainer.dqn.q.parameters()]
 
 
-def test_smoke_training_is_deterministic_and_resumes_exactly(tmp_path):
+def test_training_is_deterministic_and_resumes_exactly(tmp_path):
+    """A run stopped after some rounds and resumed from its checkpoint (a fresh Trainer that
+    re-collects nothing) ends with the weights, updates and log of an uninterrupted run: the
+    first half re-run from scratch is the same too. Another seed gives other weights."""
     from pipeline.stages.train import train
-    cfg = load_config("smoke", ["train.decisions=160", "train.checkpoint_every=1",
-                                "train.workers=1"])
+    cfg = quick_training("train.checkpoint_every=1", "train.workers=1")
     a = train(cfg, tmp_path / "a", progress=False)
-    b = train(cfg, tmp_path / "b", progress=False)
-    for x, y in zip(_weights(a), _weights(b)):
-        assert torch.equal(x, y)
     # "kill" after a few rounds, then resume from the checkpoint in the same work folder
     rounds = a.episode // cfg.train.episodes_per_round
-    half = max(1, rounds // 2)
+    assert rounds >= 3 and a.dqn.updates > 0
+    half = rounds // 2
     first = train(cfg, tmp_path / "c", stop_after_rounds=half, progress=False)
     assert first.episode == half * cfg.train.episodes_per_round and not first.done
     resumed = train(cfg, tmp_path / "c", progress=False)
@@ -331,32 +332,37 @@ def test_smoke_training_is_deterministic_and_resumes_exactly(tmp_path):
     assert not all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(c)))
 
 
-@pytest.mark.parametrize("overlap", [True, False])
-def test_weights_do_not_depend_on_workers_or_executor(tmp_path, overlap):
+def test_weights_do_not_depend_on_workers_or_executor(tmp_path):
     """One worker (inline), two local processes and a Dask LocalCluster collect the same rounds:
-    byte-identical weights; overlapping collection with learning is a different (lagged)
-    schedule."""
+    byte-identical weights and logs, with collection after learning and overlapping it;
+    overlapping collection with learning is a different (lagged) schedule."""
+    import pandas as pd
+
     from pipeline.parallel import DaskExecutor, LocalExecutor
     from pipeline.stages.train import train
-    cfg = load_config("smoke", ["train.decisions=120", f"train.overlap={str(overlap).lower()}"])
-    runs = {w: train(cfg, tmp_path / f"w{w}", progress=False, executor=LocalExecutor(w))
-            for w in (1, 2)}
-    for x, y in zip(_weights(runs[1]), _weights(runs[2])):
-        assert torch.equal(x, y)
-    import pandas as pd
-    pd.testing.assert_frame_equal(pd.DataFrame(runs[1].log), pd.DataFrame(runs[2].log))
     distributed = pytest.importorskip("distributed")
+    runs = {}
+    # one pool of two processes and one cluster serve both schedules (their workers keep no
+    # state from one training to the next)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
-        dask = train(cfg, tmp_path / "dask", progress=False, executor=DaskExecutor(client))
-    for x, y in zip(_weights(runs[1]), _weights(dask)):
-        assert torch.equal(x, y)
-    if overlap:
-        other = train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
-                                                                          overlap=False)),
-                      tmp_path / "seq", progress=False, executor=LocalExecutor(1))
-        assert not all(torch.equal(x, y) for x, y in zip(_weights(runs[1]), _weights(other)))
+            distributed.Client(cluster) as client, LocalExecutor(2) as two:
+        for overlap in (False, True):
+            cfg = quick_training(f"train.overlap={str(overlap).lower()}")
+            for name, executor in (("1", LocalExecutor(1)), ("2", two),
+                                   ("dask", DaskExecutor(client))):
+                runs[overlap, name] = train(cfg, tmp_path / f"{overlap}{name}",
+                                            progress=False, executor=executor)
+    for overlap in (False, True):
+        one = runs[overlap, "1"]
+        assert one.dqn.updates > 0
+        for name in ("2", "dask"):
+            for x, y in zip(_weights(one), _weights(runs[overlap, name])):
+                assert torch.equal(x, y), (overlap, name)
+            pd.testing.assert_frame_equal(pd.DataFrame(one.log),
+                                          pd.DataFrame(runs[overlap, name].log))
+    assert not all(torch.equal(x, y)
+                   for x, y in zip(_weights(runs[True, "1"]), _weights(runs[False, "1"])))
 
 
 def _ours_and_pyg_batch(seed: int, count: int, min_frontiers: int):
@@ -431,22 +437,24 @@ def test_batch_fields_beyond_pyg_and_the_sparse_product_change_no_bit():
 
 
 def test_training_killed_mid_run_resumes_to_the_same_weights(tmp_path):
-    """`python -m pipeline train --config smoke` killed (SIGKILL) after its first checkpoint,
-    then started again, ends with the weights of an uninterrupted run."""
+    """`python -m pipeline train` killed (SIGKILL, its worker pool with it) after its first
+    checkpoint, then started again, ends with the weights of an uninterrupted run (this one in
+    this process: the executor changes no weight, the test above)."""
     import os
     import signal
     import subprocess
     import sys
     import time
     from pathlib import Path
+
+    from pipeline.parallel import LocalExecutor
+    from pipeline.stages.train import train
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, PYTHONPATH=str(root))
-    args = [sys.executable, "-m", "pipeline", "train", "--config", "smoke",
-            "train.decisions=200", "train.checkpoint_every=1"]
-    whole, killed = tmp_path / "whole", tmp_path / "killed"
-    whole.mkdir()
+    overrides = (*QUICK_TRAINING, "train.checkpoint_every=1", "train.heldout_maps=1")
+    args = [sys.executable, "-m", "pipeline", "train", "--config", "smoke", *overrides]
+    killed = tmp_path / "killed"
     killed.mkdir()
-    subprocess.run(args, cwd=whole, env=env, check=True, capture_output=True)
     proc = subprocess.Popen(args, cwd=killed, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
@@ -456,10 +464,14 @@ def test_training_killed_mid_run_resumes_to_the_same_weights(tmp_path):
     proc.wait()
     assert list(killed.glob("results/train/.work-*/checkpoint.pt")), "no checkpoint was written"
     assert not list(killed.glob("results/train/*/policy.pt")), "the run finished before the kill"
-    done = subprocess.run(args, cwd=killed, env=env, capture_output=True, text=True)
+    # resumed inline: train.workers is not in the key, and changes no weight
+    done = subprocess.run([*args, "train.workers=1"], cwd=killed, env=env, capture_output=True,
+                          text=True)
     assert done.returncode == 0, done.stderr
     assert "resuming" in done.stdout
-    a = torch.load(next(whole.glob("results/train/*/policy.pt")), weights_only=True)
+    whole = train(load_config("smoke", list(overrides)), tmp_path / "whole", progress=False,
+                  executor=LocalExecutor(1))
+    a = whole.dqn.q.state_dict()
     b = torch.load(next(killed.glob("results/train/*/policy.pt")), weights_only=True)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert not list(killed.glob("results/train/.work-*")), "the work folder is cleaned up"
@@ -673,13 +685,13 @@ def test_a_training_episode_the_simulator_cannot_finish_is_logged_not_raised(tmp
                                "variable 7061644215716937884 (Symbol: b156).")
         return real(env, policy, seed=seed, **kw)
     monkeypatch.setattr(training, "run_episode", flaky)
-    cfg = load_config("smoke", ["train.decisions=160", "train.workers=1"])
+    cfg = quick_training("train.workers=1")
     t = train(cfg, tmp_path / "a", progress=False)
     bad = [r for r in t.log if r["why"].startswith("error:")]
     assert [r["episode"] for r in bad] == [2] and bad[0]["decisions"] == 0
     assert bad[0]["why"] == ("error: RuntimeError: Indeterminate linear system detected while "
                              "working near variable 7061644215716937884 (Symbol: b156).")
-    assert np.isnan(bad[0]["return_mean"]) and t.decisions >= 160
+    assert np.isnan(bad[0]["return_mean"]) and t.decisions >= cfg.train.decisions
     assert t.log[2]["decisions_total"] == t.log[1]["decisions_total"]
     assert curve_evidence(t.log)["curve"] is not None
     assert not np.isnan(curve_evidence(t.log)["curve"]["diff"])
@@ -834,16 +846,15 @@ def test_weighted_update_returns_td_errors_and_unit_weights_are_the_plain_update
 
 def test_prioritized_training_is_deterministic_and_resumes_exactly(tmp_path):
     from pipeline.stages.train import train
-    cfg = load_config("smoke", ["train.decisions=160", "train.checkpoint_every=1",
-                                "train.workers=1", "train.dqn.prioritized=true"])
+    cfg = quick_training("train.checkpoint_every=1", "train.workers=1",
+                         "train.dqn.prioritized=true")
     a = train(cfg, tmp_path / "a", progress=False)
-    first = train(cfg, tmp_path / "b", stop_after_rounds=1, progress=False)
-    assert not first.done
+    first = train(cfg, tmp_path / "b", stop_after_rounds=2, progress=False)
+    assert not first.done and first.dqn.updates > 0
     resumed = train(cfg, tmp_path / "b", progress=False)
     for x, y in zip(_weights(a), _weights(resumed)):
         assert torch.equal(x, y)
-    uniform = train(load_config("smoke", ["train.decisions=160", "train.workers=1"]),
-                    tmp_path / "c", progress=False)
+    uniform = train(quick_training("train.workers=1"), tmp_path / "c", progress=False)
     assert not all(torch.equal(x, y) for x, y in zip(_weights(a), _weights(uniform)))
 
 

@@ -155,7 +155,7 @@ def test_an_episode_that_fails_is_a_row(smoke_tasks, monkeypatch):
     assert row["map"] == smoke_tasks[0].map_index
 
 
-def test_the_command_writes_rows_and_prints_the_table(tmp_path):
+def test_the_command_writes_rows_and_prints_the_table(tmp_path, capsys):
     """`python -m pipeline headroom` on one smoke map, from a fresh root; then a bad key."""
     import os
     import subprocess
@@ -174,6 +174,6 @@ def test_the_command_writes_rows_and_prints_the_table(tmp_path):
     rows = pd.read_csv(rows_csv)
     assert set(rows["kind"]) == {"nearest", "lookahead", "rollout"}
     assert (rows_csv.parent / "manifest.json").exists()
-    bad = subprocess.run(args + ["headroom.score=distance"], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and "headroom.score" in bad.stderr
+    from pipeline import __main__ as cli    # a bad value: the command's main, in this process
+    assert cli.main([*args[3:], "headroom.score=distance"]) == 2
+    assert "headroom.score" in capsys.readouterr().err

@@ -19,6 +19,7 @@ from pipeline.config import ConfigError, load_config
 from pipeline.stages import STAGES
 from pipeline.stages import train as train_stage
 from pipeline.stages.maps import MapsFileError, load as load_maps
+from tests.conftest import quick_training
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
@@ -151,7 +152,7 @@ def test_loaded_maps_are_validated(smoke_outputs, tmp_path, edit, needle):
 
 # 3: training keeps its snapshots through a kill in any phase -----------------------------------
 def test_a_kill_during_the_evidence_step_keeps_every_snapshot(tmp_path, monkeypatch):
-    cfg = load_config("smoke")
+    cfg = quick_training("train.snapshot_every=4", "train.workers=1")
     work, out1, out2 = tmp_path / "work", tmp_path / "a", tmp_path / "b"
     for p in (work, out1, out2):
         p.mkdir()
@@ -249,12 +250,16 @@ def test_an_interrupted_evaluation_leaves_no_workers_and_no_folder(tmp_path, sig
 
 
 # 7: diff checks BASE first -------------------------------------------------------------------
-def test_diff_with_a_bad_base_stops_before_any_work(tmp_path):
+def test_diff_with_a_bad_base_stops_before_any_work(tmp_path, monkeypatch):
+    """The command's main in this process: it exits with one line (SystemExit with a message:
+    the interpreter prints it to stderr and exits 1)."""
+    from pipeline import __main__ as cli
+    monkeypatch.chdir(tmp_path)
     for extra in ([], ["--reference"]):
-        proc = _cli(tmp_path, "diff", "--config", "smoke", "--base", "nope", *extra,
-                    timeout=60)
-        assert proc.returncode == 1
-        _one_line(proc, "diff: ")
+        with pytest.raises(SystemExit) as stop:
+            cli.main(["diff", "--config", "smoke", "--base", "nope", *extra])
+        line = stop.value.code
+        assert isinstance(line, str) and line.startswith("diff: ") and "\n" not in line, line
         assert not (tmp_path / "results").exists() and not (tmp_path / "data").exists()
 
 
