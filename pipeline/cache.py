@@ -229,7 +229,7 @@ class Pipeline:
             done[n] = self._ensure_one(n, cfg, log)
             if self.stages[n].publish:
                 self.publish(n, cfg, log, src=done[n])
-        return done.get(name) or self.folder(name, cfg)
+        return done[name]                 # upstream(name) ends with name
 
     def publish(self, name: str, cfg: Config, log=print, src: Path | None = None) -> Path:
         """Copy a finished stage's files (`src`, by default its folder under the current key)
