@@ -42,7 +42,7 @@ diff: setup
 	$(PY) -m pipeline diff --config $(CONFIG) --base $(BASE) $(if $(REF),--reference) $(ARGS)
 
 test: setup
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q -n 2 --durations=15
 
 # everything generated; the committed results/reference/ stays
 clean:

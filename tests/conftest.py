@@ -40,6 +40,36 @@ def quick_training(*overrides: str):
     return load_config("smoke", [*QUICK_TRAINING, *overrides])
 
 
+# The test modules that read the smoke pipeline's outputs (the session fixture `smoke_outputs`,
+# ~80 s to build). Under pytest-xdist (`make test` runs `-n 2`) they go to one worker, so the
+# fixture is built once; every other test is sent on its own. (xdist's own `--dist loadgroup`
+# cannot do it under pytest 9: it renames the collected items, which pytest 9 no longer allows.)
+SMOKE_OUTPUT_MODULES = ("tests/test_analysis.py", "tests/test_reliability.py",
+                        "tests/test_shipped.py")
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    if config.getvalue("dist") != "load":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class SmokeOutputsTogether(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return "smoke_outputs" if nodeid.split("::")[0] in SMOKE_OUTPUT_MODULES else nodeid
+
+    return SmokeOutputsTogether(config, log)
+
+
+def pytest_collection_modifyitems(items):
+    unlisted = sorted({it.nodeid.split("::")[0] for it in items
+                       if "smoke_outputs" in getattr(it, "fixturenames", ())}
+                      - set(SMOKE_OUTPUT_MODULES))
+    if unlisted:
+        raise pytest.UsageError(f"{', '.join(unlisted)} use smoke_outputs: add them to "
+                                "SMOKE_OUTPUT_MODULES in tests/conftest.py")
+
+
 @pytest.fixture(scope="session")
 def smoke_outputs(tmp_path_factory):
     """The smoke pipeline end to end (the end-to-end test), in a fresh root; tests that change
