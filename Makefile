@@ -11,7 +11,7 @@ CONFIG  ?= paper
 ARGS    ?=
 BASE    ?= HEAD
 
-.PHONY: setup all smoke shipped ship maps train select evaluate tables figures status test diff bench headroom clean
+.PHONY: setup all smoke shipped ship maps train select evaluate tables figures status test diff bench headroom choices clean
 
 setup: $(STAMP)
 
@@ -34,7 +34,7 @@ shipped: setup
 ship: setup
 	$(PY) -m pipeline ship --config $(CONFIG) $(ARGS)
 
-maps train select evaluate tables figures status bench headroom: setup
+maps train select evaluate tables figures status bench headroom choices: setup
 	$(PY) -m pipeline $@ --config $(CONFIG) $(ARGS)
 
 # REF=1 compares with results/reference/$(CONFIG).json at BASE instead of rerunning BASE

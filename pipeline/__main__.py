@@ -16,7 +16,7 @@ from pathlib import Path
 from pipeline.config import ConfigError, available_configs, load_config
 
 COMMANDS = ("maps", "train", "select", "evaluate", "tables", "figures", "all", "status", "diff",
-            "bench", "ship", "ablation", "headroom")
+            "bench", "ship", "ablation", "headroom", "choices")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -136,10 +136,10 @@ def _run(args, cfg, pipe) -> int:
                 pipe.ensure(t, with_seed(cfg, s))
         else:
             folder = pipe.ensure(t, cfg)
-            if t == "headroom":
+            if t in ("headroom", "choices"):
                 print((folder / "table.md").read_text(), end="")
-                print(f"headroom: rows in {folder.relative_to(pipe.root)}/rows.csv",
-                      file=sys.stderr)
+                print(f"{t}: rows in {folder.relative_to(pipe.root)}/"
+                      f"{'rows' if t == 'headroom' else 'choices'}.csv", file=sys.stderr)
     if cfg.figures.docs and "figures" in {n for t in targets for n in pipe.upstream(t, cfg)}:
         docs = pipe.root / "docs" / "figures"
         docs.mkdir(parents=True, exist_ok=True)

@@ -195,24 +195,27 @@ def test_racing_runs_on_one_key_do_not_corrupt(tmp_path, code_root):
 
 # which stages' keys each override moves (the smoke config's grid has a learned method)
 READS = {
-    "maps.count=5": {"maps", "evaluate", "tables", "figures", "headroom"},
-    "maps.base_seed=7": {"maps", "evaluate", "tables", "figures", "headroom"},
-    "maps.size=60.0": {"maps", "train", "select", "evaluate", "tables", "figures", "headroom"},
-    "train.decisions=123": {"train", "select", "evaluate", "tables", "figures"},
-    "select.validation_maps=3": {"select", "evaluate", "tables", "figures"},
+    "maps.count=5": {"maps", "evaluate", "tables", "figures", "headroom", "choices"},
+    "maps.base_seed=7": {"maps", "evaluate", "tables", "figures", "headroom", "choices"},
+    "maps.size=60.0": {"maps", "train", "select", "evaluate", "tables", "figures", "headroom",
+                       "choices"},
+    "train.decisions=123": {"train", "select", "evaluate", "tables", "figures", "choices"},
+    "select.validation_maps=3": {"select", "evaluate", "tables", "figures", "choices"},
     "evaluate.seeds=3": {"evaluate", "tables", "figures"},
     # the demonstrator's constants retrain (the actors' guide and the margin labels read them);
     # another planner's constants do not
-    "planners.nearest_revisit.trace=0.8": {"train", "select", "evaluate", "tables", "figures"},
-    "planners.nearest_revisit.radius=10.0": {"train", "select", "evaluate", "tables", "figures"},
+    "planners.nearest_revisit.trace=0.8": {"train", "select", "evaluate", "tables", "figures",
+                                           "choices"},
+    "planners.nearest_revisit.radius=10.0": {"train", "select", "evaluate", "tables", "figures",
+                                             "choices"},
     "planners.cost_utility.w_task=5.0": {"evaluate", "tables", "figures"},
     "evaluate.workers=2": set(),
     "evaluate.shipped_dir=elsewhere": set(),
-    "tables.bootstrap=999": {"tables", "figures", "headroom"},
+    "tables.bootstrap=999": {"tables", "figures", "headroom", "choices"},
     "figures.dpi=90": {"figures"},
-    "headroom.draws=2": {"headroom"},
+    "headroom.draws=2": {"headroom", "choices"},
     "headroom.workers=1": set(),
-    "evaluate.base_seed=5": {"evaluate", "tables", "figures", "headroom"},
+    "evaluate.base_seed=5": {"evaluate", "tables", "figures", "headroom", "choices"},
 }
 
 
