@@ -19,6 +19,7 @@ from pipeline.sim.episode import TeamEnv
 from pipeline.sim.rollout import run_episode
 from pipeline.sim.world import generate_maps
 from pipeline.stages import STAGES
+from pipeline.stages import choices as choices_stage
 
 PARAMS = LookaheadParams(start=2, every=4, candidates=2, draws=2, score="rmse_pose")
 
@@ -104,3 +105,8 @@ def test_the_stage_scores_the_trained_policies_picks(smoke_outputs, tmp_path):
     assert (check["rank"] == 0).all() and (check["d_rmse_pose"] == 0).all()
     assert {f"learned, seed {s}" for s in cfg.train.seeds} <= set(worth["policy"])
     assert "| learned, every seed |" in (folder / "table.md").read_text()
+    # headroom rows without a lookahead decision (every episode failed, say): the stage says so
+    inputs = pipe.input_folders("choices", cfg)
+    hr[hr["kind"] != "rollout"].to_csv(tmp_path / "rows.csv", index=False)
+    with pytest.raises(ValueError, match="no lookahead decision"):
+        choices_stage.run(cfg, {**inputs, "headroom": tmp_path}, tmp_path)

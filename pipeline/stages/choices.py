@@ -64,6 +64,9 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
         raise ValueError("choices needs a learned method in evaluate.methods (its policies)")
     rows = pd.read_csv(Path(inputs["headroom"]) / "rows.csv")
     todo = jobs(cfg, maps_stage.load(inputs["maps"]), rows)
+    if not todo:
+        raise ValueError("the headroom rows hold no lookahead decision to ask at (every episode "
+                         "ended before headroom.start, or failed)")
     with LocalExecutor(cfg.headroom.workers) as ex:
         asked = ex.map(functools.partial(_ask, weights=weights, net=net_params(cfg)), todo,
                        progress="choices")
