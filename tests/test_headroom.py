@@ -177,3 +177,8 @@ def test_the_command_writes_rows_and_prints_the_table(tmp_path, capsys):
     from pipeline import __main__ as cli    # a bad value: the command's main, in this process
     assert cli.main([*args[3:], "headroom.score=distance"]) == 2
     assert "headroom.score" in capsys.readouterr().err
+    # no episode reaches decision 10^5: nothing is looked ahead, and the table says so
+    assert cli.main([*args[3:], "headroom.start=100000"]) == 0
+    out = capsys.readouterr().out
+    assert "0 departures from nearest frontier in 0 lookahead decisions" in out
+    assert "(n = 0)" in out and "+0.000 [+0.000, +0.000]" in out

@@ -50,8 +50,11 @@ def episode_differences(rows: pd.DataFrame) -> pd.DataFrame:
 def decision_gains(rows: pd.DataFrame) -> pd.DataFrame:
     """Per lookahead decision and metric (signed so that positive is better): the held-out gain
     of the best candidate over nearest frontier's choice, the in-hindsight gain, and the noise
-    (std over draws of nearest's choice)."""
+    (std over draws of nearest's choice); no rows when no decision was looked ahead."""
     ro = rows[rows["kind"] == "rollout"]
+    if ro.empty:   # every episode ended before headroom.start (or failed)
+        return pd.DataFrame(columns=DECISION + [f"{col}_{what}" for col, _, _ in METRICS
+                                                for what in ("hindsight", "heldout", "noise")])
     out = []
     for key, g in ro.groupby(DECISION, sort=True):
         rec = dict(zip(DECISION, key))

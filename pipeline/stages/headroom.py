@@ -42,7 +42,7 @@ def params(cfg: Config) -> LookaheadParams:
 def table_text(cfg: Config, rows: pd.DataFrame) -> str:
     h = cfg.headroom
     la, ro = rows[rows["kind"] == "lookahead"], rows[rows["kind"] == "rollout"]
-    looked = len(ro[["map", "seed", "decision"]].drop_duplicates())
+    looked = len(ro[["map", "seed", "decision"]].drop_duplicates()) if len(ro) else 0
     better = probability_better(rows)
     failed = rows[rows["kind"] == "failed"]
     failures = "".join(f"failed: map {r.map}, seed {r.seed}: {r.why}\n"
