@@ -99,7 +99,9 @@ def _episode(task: EvalTask) -> dict:
             "episode_seed": task.episode_seed}
 
 
-def _score(metrics: dict, score: str) -> float:
+def score_value(metrics: dict, score: str) -> float:
+    """What the planner maximises of an episode's metrics: its mean return, or minus its final
+    pose RMSE."""
     return metrics["return_mean"] if score == "return" else -metrics["rmse_pose"]
 
 
@@ -124,7 +126,7 @@ def lookahead_episode(task: EvalTask, p: LookaheadParams) -> list[dict]:
             scores = []
             for m in range(p.draws if len(cands) > 1 else 0):
                 out, _ = _run(task, {**script, k: c}, renoise_at=k, draw=m)
-                scores.append(_score(out, p.score))
+                scores.append(score_value(out, p.score))
                 rows.append({**ident, "kind": "rollout", "decision": k, "robot": obs.robot,
                              "candidate": rank, "frontier": c,
                              "frontier_kind": int(obs.frontiers.kind[c]), "draw": m, **out})

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.evaluation import EvalTask, sim_for
-from pipeline.headroom import SCORES, Scripted, candidate_frontiers
+from pipeline.headroom import SCORES, Scripted, candidate_frontiers, score_value
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.rollout import run_episode
 
@@ -28,12 +28,20 @@ def committed_script(rollouts: pd.DataFrame, score: str) -> dict[int, int]:
     for k, d in rollouts.groupby("decision", sort=True):
         means, frontiers = [], []
         for _, c in d.groupby("candidate", sort=True):
-            c = c.sort_values("draw")
-            values = c["return_mean"] if score == "return" else -c["rmse_pose"]
-            means.append(np.mean(values.to_numpy(float)))
+            means.append(np.mean([score_value(r, score)
+                                  for r in c.sort_values("draw").to_dict("records")]))
             frontiers.append(int(c["frontier"].iloc[0]))
         script[int(k)] = frontiers[int(np.argmax(means))]
     return script
+
+
+def candidates_of(rollouts: pd.DataFrame) -> dict[int, list[int]]:
+    """{lookahead decision: the planner's candidate frontiers, nearest frontier's choice first}
+    from one episode's rollout rows."""
+    first = rollouts[rollouts["draw"] == rollouts["draw"].min()].sort_values(
+        ["decision", "candidate"])
+    return {int(k): d["frontier"].astype(int).tolist()
+            for k, d in first.groupby("decision", sort=True)}
 
 
 def policy_choices(task: EvalTask, script: dict[int, int], policies: dict[str, object],

@@ -14,7 +14,7 @@ from pipeline.cache import Pipeline
 from pipeline.config import load_config
 from pipeline.evaluation import grid, sim_for
 from pipeline.headroom import LookaheadParams, Scripted, lookahead_episode
-from pipeline.lookahead_choices import committed_script, policy_choices
+from pipeline.lookahead_choices import candidates_of, committed_script, policy_choices
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.rollout import run_episode
 from pipeline.sim.world import generate_maps
@@ -33,11 +33,6 @@ def planned():
                 net_params(cfg))[0]
     rows = pd.DataFrame(lookahead_episode(task, PARAMS))
     return task, rows
-
-
-def _candidates(rollouts: pd.DataFrame) -> dict[int, list[int]]:
-    first = rollouts[rollouts["draw"] == 0].sort_values(["decision", "candidate"])
-    return {int(k): d["frontier"].astype(int).tolist() for k, d in first.groupby("decision")}
 
 
 def test_the_committed_script_replays_the_planners_episode(planned):
@@ -59,7 +54,7 @@ def test_the_committed_script_replays_the_planners_episode(planned):
 def test_nearest_frontier_asked_at_the_decisions_picks_the_first_candidate(planned):
     task, rows = planned
     ro = rows[rows["kind"] == "rollout"]
-    script, cands = committed_script(ro, PARAMS.score), _candidates(ro)
+    script, cands = committed_script(ro, PARAMS.score), candidates_of(ro)
     picks = policy_choices(task, script, {"nearest": NearestFrontier()}, cands)
     assert [p["decision"] for p in picks] == sorted(script)
     assert all(p["frontier"] == cands[p["decision"]][0] for p in picks)

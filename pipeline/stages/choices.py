@@ -22,7 +22,7 @@ from pipeline.agents.training import GreedyPolicy, load_q, net_params
 from pipeline.analysis.choices import DECISION, choices_table, pick_worth
 from pipeline.cache import Stage
 from pipeline.config import Config
-from pipeline.lookahead_choices import committed_script, policy_choices
+from pipeline.lookahead_choices import candidates_of, committed_script, policy_choices
 from pipeline.parallel import LocalExecutor
 from pipeline.stages import evaluate as evaluate_stage
 from pipeline.stages import headroom as headroom_stage
@@ -30,7 +30,6 @@ from pipeline.stages import maps as maps_stage
 from pipeline.stages.tables import markdown
 
 PLANNER = "lookahead (its own pick, in hindsight)"
-EPISODE = ["map_set", "map", "seed"]
 
 
 def _ask(job: tuple, weights: dict[int, bytes], net) -> list[dict]:
@@ -51,10 +50,7 @@ def jobs(cfg: Config, worlds: list, rows: pd.DataFrame) -> list[tuple]:
                 & (ro["seed"] == task.seed_index)]
         if ep.empty:
             continue
-        firsts = ep[ep["draw"] == ep["draw"].min()].sort_values(["decision", "candidate"])
-        candidates = {int(k): d["frontier"].astype(int).tolist()
-                      for k, d in firsts.groupby("decision", sort=True)}
-        out.append((task, committed_script(ep, cfg.headroom.score), candidates))
+        out.append((task, committed_script(ep, cfg.headroom.score), candidates_of(ep)))
     return out
 
 
