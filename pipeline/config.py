@@ -590,6 +590,10 @@ class HeadroomConfig:
     candidates: int = spec(3, ge=2, le=16)
     draws: int = spec(4, ge=1, le=64)
     score: str = spec("return", choices=("return", "rmse_pose"))
+    # Where a rollout starts: the episode's own ground truth ("truth": the planner knows the
+    # team's current errors), or a truth drawn from the team's SLAM posterior ("belief": only
+    # what the covariances say; `pipeline.belief`).
+    state: str = spec("truth", choices=("truth", "belief"))
     # The episodes: the first `maps` maps of the main set, `seeds` episode seeds each (the
     # evaluation's: evaluate.base_seed), the default team size, perfect communication.
     maps: int = spec(20, ge=1)

@@ -14,6 +14,11 @@ the simulator but not the episode's own future noise, which the committed episod
 With rollouts of nearest frontier it is one step of policy improvement over nearest frontier at
 the decisions it looks ahead.
 
+With `state="belief"` a rollout also forgets how wrong the team is at the decision: the ground
+truth so far is replaced by a draw from the team's SLAM posterior (`pipeline.belief`; draw m the
+same for every candidate), so the planner still knows the true map and the simulator, but of
+the team's current errors only what its covariances say, all a policy can know of them.
+
 The rows it returns: the committed episode ("lookahead"), nearest frontier's episode ("nearest",
 the same episode seed and noise), and one row per (lookahead decision, candidate, draw).
 """
@@ -23,12 +28,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.agents.baselines import nearest_exploration, preferred_exploration
+from pipeline.belief import resample_truth
 from pipeline.evaluation import EvalTask, sim_for
 from pipeline.mapping.frontiers import EXPLORATION, REVISIT
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.rollout import run_episode
 
 SCORES = ("return", "rmse_pose")
+STATES = ("truth", "belief")
+BELIEF_STREAM = 0xBE11EF   # the SeedSequence word of the truth drawn from the belief
 
 
 @dataclass(frozen=True)
@@ -38,6 +46,7 @@ class LookaheadParams:
     candidates: int = 3     # frontiers tried at each (nearest frontier's choice among them)
     draws: int = 4          # rollouts per candidate, each with its own future noise
     score: str = "return"   # what the planner maximises: "return" or (minus) "rmse_pose"
+    state: str = "truth"    # where a rollout starts: the episode's "truth", or a "belief" draw
 
 
 def candidate_frontiers(obs, k: int) -> list[int]:
@@ -71,10 +80,10 @@ class Scripted:
 
 
 def _run(task: EvalTask, script: dict[int, int], renoise_at: int | None = None,
-         draw: int = 0, capture: int | None = None) -> tuple[dict, object]:
+         draw: int = 0, capture: int | None = None, belief: bool = False) -> tuple[dict, object]:
     """One episode of `Scripted(script)`: its metrics, and the observation at decision `capture`
     (None when the episode ended before it). With `renoise_at`, the noise after that decision is
-    draw `draw`'s."""
+    draw `draw`'s, and with `belief` the truth so far too (`pipeline.belief.resample_truth`)."""
     env = TeamEnv(task.world, sim_for(task))
     seen = {}
 
@@ -82,6 +91,9 @@ def _run(task: EvalTask, script: dict[int, int], renoise_at: int | None = None,
         if k == capture:
             seen["obs"] = obs
         if k == renoise_at:
+            if belief:
+                resample_truth(env_, np.random.default_rng(
+                    [task.episode_seed, BELIEF_STREAM, k, draw]))
             env_.renoise(k, draw)
 
     s = run_episode(env, Scripted(script), seed=task.episode_seed, rp=task.reward,
@@ -109,6 +121,8 @@ def lookahead_episode(task: EvalTask, p: LookaheadParams) -> list[dict]:
     """The lookahead planner's episode, nearest frontier's, and every rollout (rows)."""
     if p.score not in SCORES:
         raise ValueError(f"score must be one of {SCORES}, got {p.score!r}")
+    if p.state not in STATES:
+        raise ValueError(f"state must be one of {STATES}, got {p.state!r}")
     ident = _episode(task)
     script: dict[int, int] = {}    # lookahead decision -> the frontier committed to
     nearest: dict[int, int] = {}   # lookahead decision -> nearest frontier's choice there
@@ -125,7 +139,8 @@ def lookahead_episode(task: EvalTask, p: LookaheadParams) -> list[dict]:
         for rank, c in enumerate(cands):
             scores = []
             for m in range(p.draws if len(cands) > 1 else 0):
-                out, _ = _run(task, {**script, k: c}, renoise_at=k, draw=m)
+                out, _ = _run(task, {**script, k: c}, renoise_at=k, draw=m,
+                              belief=p.state == "belief")
                 scores.append(score_value(out, p.score))
                 rows.append({**ident, "kind": "rollout", "decision": k, "robot": obs.robot,
                              "candidate": rank, "frontier": c,

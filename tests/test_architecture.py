@@ -20,7 +20,7 @@ LAYERS = [
     ("pipeline.mapping",),
     ("pipeline.sim",),
     ("pipeline.agents",),
-    ("pipeline.evaluation", "pipeline.headroom", "pipeline.lookahead_choices"),
+    ("pipeline.evaluation", "pipeline.belief", "pipeline.headroom", "pipeline.lookahead_choices"),
     ("pipeline.cache",),
     ("pipeline.stages",),
     ("pipeline.__main__",),

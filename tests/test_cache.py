@@ -214,6 +214,7 @@ READS = {
     "tables.bootstrap=999": {"tables", "figures", "headroom", "choices"},
     "figures.dpi=90": {"figures"},
     "headroom.draws=2": {"headroom", "choices"},
+    "headroom.state=belief": {"headroom", "choices"},
     "headroom.workers=1": set(),
     "evaluate.base_seed=5": {"evaluate", "tables", "figures", "headroom", "choices"},
 }

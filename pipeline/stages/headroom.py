@@ -49,8 +49,9 @@ def table_text(cfg: Config, rows: pd.DataFrame) -> str:
                        for r in failed.itertuples())
     return (f"{cfg.name}: nearest frontier with rollout lookahead every {h.every} decisions "
             f"from decision {h.start}, {h.candidates} candidates x {h.draws} draws, score "
-            f"{h.score}; {len(la)} episodes, {int(la['departures'].sum())} departures from "
-            f"nearest frontier in {looked} lookahead decisions\n\n"
+            f"{h.score}, rollouts from the {h.state}; {len(la)} episodes, "
+            f"{int(la['departures'].sum())} departures from nearest frontier in {looked} "
+            f"lookahead decisions\n\n"
             + markdown(headroom_table(rows, cfg.tables.seed, cfg.tables.bootstrap))
             + "\nprobability that lookahead beats nearest frontier, per episode: "
             + ", ".join(f"{k} {v:.2f}" for k, v in better.items()) + "\n" + failures)
@@ -72,7 +73,7 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 STAGE = Stage(name="headroom", area="results",
               sections=("headroom", "sim", "evaluate.base_seed", "train.reward", "tables"),
               inputs=("maps",),
-              code=("stages/headroom.py", "headroom.py", "analysis/headroom.py",
+              code=("stages/headroom.py", "headroom.py", "belief.py", "analysis/headroom.py",
                     "analysis/aggregate.py", "evaluation.py", "agents", "sim", "mapping",
                     "noise.py", "geometry.py", "parallel.py"),
               run=run, exclude=("headroom.workers",))
