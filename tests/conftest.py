@@ -17,6 +17,18 @@ def paper_world(paper_cfg):
     return generate_map(paper_cfg.maps, 0)
 
 
+@pytest.fixture(scope="module")
+def smoke_tasks():
+    """The smoke config's nearest-frontier evaluation episodes (one seed per map)."""
+    from pipeline.agents.training import net_params, reward_params
+    from pipeline.evaluation import grid
+    from pipeline.sim.world import generate_maps
+    cfg = load_config("smoke", ["evaluate.methods=[nearest]", "evaluate.sweeps=[]",
+                                "evaluate.map_sets=[]", "evaluate.seeds=1"])
+    return grid(cfg, {"main": generate_maps(cfg.maps)}, None, reward_params(cfg),
+                net_params(cfg))
+
+
 def noise_with(**kw):
     """The paper config's noise model with fields of `pipeline.noise.NoiseModel` replaced."""
     from pipeline.sim.episode import noise_model

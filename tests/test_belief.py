@@ -6,23 +6,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.agents.training import net_params, reward_params
 from pipeline.belief import posterior_information, resample_truth, tangent_draws
-from pipeline.config import load_config
-from pipeline.evaluation import grid, sim_for
+from pipeline.evaluation import sim_for
 from pipeline.headroom import LookaheadParams, Scripted, lookahead_episode
 from pipeline.mapping.slam import landmark_key, pose_key
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.rollout import run_episode
-from pipeline.sim.world import generate_maps
-
-
-@pytest.fixture(scope="module")
-def smoke_tasks():
-    cfg = load_config("smoke", ["evaluate.methods=[nearest]", "evaluate.sweeps=[]",
-                                "evaluate.map_sets=[]", "evaluate.seeds=1"])
-    return grid(cfg, {"main": generate_maps(cfg.maps)}, None, reward_params(cfg),
-                net_params(cfg))
 
 
 def _env_at(task, decision: int) -> TeamEnv:

@@ -6,24 +6,13 @@ import pandas as pd
 import pytest
 
 from pipeline.agents.baselines import NearestFrontier, nearest_exploration
-from pipeline.agents.training import net_params, reward_params
 from pipeline.analysis.headroom import decision_gains, episode_differences, headroom_table
-from pipeline.config import load_config
-from pipeline.evaluation import grid, run_task, sim_for
+from pipeline.evaluation import run_task, sim_for
 from pipeline.headroom import (LookaheadParams, Scripted, candidate_frontiers,
                                lookahead_episode)
 from pipeline.mapping.frontiers import EXPLORATION, REVISIT
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.rollout import run_episode
-from pipeline.sim.world import generate_maps
-
-
-@pytest.fixture(scope="module")
-def smoke_tasks():
-    cfg = load_config("smoke", ["evaluate.methods=[nearest]", "evaluate.sweeps=[]",
-                                "evaluate.map_sets=[]", "evaluate.seeds=1"])
-    return grid(cfg, {"main": generate_maps(cfg.maps)}, None, reward_params(cfg),
-                net_params(cfg))
 
 
 def _odometry_after(task, steps_before: int, key: tuple | None, steps_after: int = 5):
