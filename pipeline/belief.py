@@ -31,15 +31,18 @@ def _keys(slam: TeamSlam) -> tuple[list[int], list[int]]:
     return keys, dims
 
 
-def posterior_information(slam: TeamSlam) -> tuple[np.ndarray, list[int], list[int]]:
-    """The dense information matrix of the graph linearised at the current estimate, over the
-    tangent spaces of `_keys` in their order (Pose2 [x, y, theta] in its own frame, Point2), with
-    the keys and their dimensions."""
+def posterior_information(slam: TeamSlam, values: gtsam.Values | None = None
+                          ) -> tuple[np.ndarray, list[int], list[int]]:
+    """The dense information matrix of the graph linearised at the current estimate (`values`,
+    when the caller has it already), over the tangent spaces of `_keys` in their order (Pose2
+    [x, y, theta] in its own frame, Point2), with the keys and their dimensions."""
     keys, dims = _keys(slam)
     ordering = gtsam.Ordering()
     for k in keys:
         ordering.push_back(k)
-    linear = slam.isam.getFactorsUnsafe().linearize(slam.isam.calculateEstimate())
+    if values is None:
+        values = slam.isam.calculateEstimate()
+    linear = slam.isam.getFactorsUnsafe().linearize(values)
     info, _ = linear.hessian(ordering)
     return info, keys, dims
 
@@ -55,9 +58,9 @@ def posterior_sample(slam: TeamSlam, rng: np.random.Generator
                      ) -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
     """One joint draw of every pose (per robot, (n_i, 3)) and landmark ({id: (2,)}) from the
     Gaussian posterior of `slam` at its estimate: the estimate retracted by xi ~ N(0, Λ⁻¹)."""
-    info, keys, dims = posterior_information(slam)
-    xi = tangent_draws(info, rng, 1)[0]
     values = slam.isam.calculateEstimate()
+    info, _, dims = posterior_information(slam, values)
+    xi = tangent_draws(info, rng, 1)[0]
     poses, row = [], 0
     for r in range(slam.n):
         out = np.empty((slam.n_poses[r], 3))
