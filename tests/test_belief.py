@@ -9,6 +9,7 @@ import pytest
 from pipeline.belief import posterior_information, resample_truth, tangent_draws
 from pipeline.evaluation import sim_for
 from pipeline.headroom import LookaheadParams, Scripted, lookahead_episode
+from pipeline.lookahead_choices import committed_script
 from pipeline.mapping.slam import landmark_key, pose_key
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.rollout import run_episode
@@ -59,7 +60,7 @@ def test_information_inverse_is_gtsams_joint_marginal_covariance(env_mid):
 
 
 def test_tangent_draws_have_the_posterior_covariance(env_mid):
-    info, keys, dims = posterior_information(env_mid.knowledge.slam)
+    info, _, _ = posterior_information(env_mid.knowledge.slam)
     xi = tangent_draws(info, np.random.default_rng(0), 40_000)
     cov = np.linalg.inv(info)
     sd = np.sqrt(np.diag(cov))
@@ -75,8 +76,7 @@ def test_resample_truth_moves_the_truth_not_the_estimate(smoke_tasks):
     env = _env_at(task, 6)
     tw, slam = env.true_world, env.knowledge.slam
     before_truth, before_lm = tw.truth.copy(), tw.world.landmarks.copy()
-    poses, lms = slam.estimate()
-    before_est = [p.copy() for p in poses]
+    before_est = [p.copy() for p in slam.estimate()[0]]
     resample_truth(env, np.random.default_rng(1))
     t = tw.t
     assert not np.allclose(tw.truth[:, :t + 1], before_truth[:, :t + 1])
@@ -123,10 +123,7 @@ def test_belief_lookahead_commits_and_replays_on_the_episodes_own_truth(smoke_ta
     t0 = ro_t[ro_t["decision"] == first].set_index(["candidate", "draw"])["rmse_pose"]
     assert not np.allclose(b0.sort_index(), t0.sort_index())
     # the committed episode meets the episode's own truth and noise
-    script = {}
-    for k, g in ro_b.groupby("decision"):
-        best = int(g.groupby("candidate")["rmse_pose"].mean().idxmin())
-        script[int(k)] = int(g.loc[g["candidate"] == best, "frontier"].iloc[0])
+    script = committed_script(ro_b, "rmse_pose")
     replay = run_episode(TeamEnv(t.world, sim_for(t)), Scripted(script), seed=t.episode_seed,
                          rp=t.reward)
     la = belief[belief["kind"] == "lookahead"].iloc[0]
