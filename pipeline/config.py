@@ -334,6 +334,10 @@ class DQNConfig:
     # transition, k per metre of the robot's map RMSE, so the shaped return charges the final
     # error (pipeline/sim/reward.py); training episodes only, like incre_scale.
     sigma_shaping: float = spec(0.0, ge=0.0)
+    # Ours (0: the paper's reward): the same charge of the final error, but of the RMSE the robot
+    # expects from its covariances (Observation.map_sd), k per metre: the error's expectation
+    # over the noise, which a policy observes, not one draw of it; training episodes only.
+    belief_shaping: float = spec(0.0, ge=0.0)
 
 
 @dataclass

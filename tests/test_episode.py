@@ -104,3 +104,54 @@ def test_transitions_carry_their_simulation_steps_and_discount_per_step(paper_wo
         (merged,) = acc.flush()[:1]
     assert merged.gamma == pytest.approx(0.99 ** sum(k))
     assert merged.reward == pytest.approx(sum(0.99 ** sum(k[:i]) for i in range(len(k))))
+
+
+def test_expected_map_rmse_weights_each_robots_vertices_by_its_poses():
+    """Hand-made covariances: robot 0 knows 10 poses (vertex traces 1, 3 and its newest pose
+    5: mean 3), robot 1 4 poses (vertex trace 2), two landmarks (0.5, 1.5), robot 2 none:
+    (10 * 3 + 4 * 2 + 2) / 16."""
+    from pipeline.sim.observation import expected_map_rmse
+
+    def covs(*traces):
+        return np.array([np.diag([t / 2, t / 2, 9.0]) for t in traces]).reshape(-1, 3, 3)
+
+    got = expected_map_rmse(np.array([10, 4, 0]), {0: covs(1, 3), 1: covs(2)}, 0,
+                            covs(5)[0], np.array([np.eye(2) * 0.25, np.eye(2) * 0.75]))
+    assert got == pytest.approx(np.sqrt(40 / 16))
+    assert np.isnan(expected_map_rmse(np.zeros(3, int), {}, 0, np.eye(3), np.empty((0, 2, 2))))
+
+
+def test_map_sd_is_the_rms_position_sd_over_every_pose_and_landmark_it_knows(paper_world,
+                                                                            paper_cfg):
+    """With a keyframe at every pose (and no covariance cached across updates) the observation's
+    expected map RMSE is sqrt of the mean position-covariance trace over every pose and landmark
+    of the robot's local map, each covariance from a gtsam Marginals over the whole graph (which
+    linearises at the current estimate, iSAM2's marginals at its own linearisation point: within
+    a percent)."""
+    import dataclasses
+
+    from pipeline.agents.baselines import NearestFrontier
+    from pipeline.agents.training import reward_params
+    from pipeline.mapping.slam import landmark_key, pose_key
+    from pipeline.sim.rollout import run_episode
+
+    sim = sim_with(paper_cfg.sim, max_steps=60, sigma_max=1e9)
+    sim = dataclasses.replace(sim, mapping=dataclasses.replace(sim.mapping, keyframe_every=1,
+                                                               refresh_rtol=0.0))
+    checked = []
+
+    def check(env, obs, action, k):
+        kn = env.knowledge
+        m, local = kn.slam.marginals(), kn.local_map(obs.robot)
+        tr = [np.trace(m.marginalCovariance(pose_key(s, i))[:2, :2])
+              for s in range(env.n) for i in range(int(local.n_poses[s]))]
+        tr += [np.trace(m.marginalCovariance(landmark_key(j)))
+               for j in sorted(kn.slam.landmarks) if local.landmarks[j]]
+        checked.append((obs.map_sd, np.sqrt(np.mean(tr))))
+
+    run_episode(TeamEnv(paper_world, sim), NearestFrontier(), seed=4,
+                rp=reward_params(paper_cfg), on_decision=check)
+    got, want = np.array(checked).T
+    assert len(got) >= 6 and want.max() > 5 * want.min()
+    np.testing.assert_allclose(got, want, rtol=1e-2)
+    assert np.abs(got / want - 1).mean() < 2e-3

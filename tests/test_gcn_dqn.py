@@ -669,6 +669,43 @@ def test_sigma_shaping_charges_each_robots_map_error_from_its_first_decision_to_
     assert np.abs(want).max() > 1.0   # the maps' error moved: the test can see the term
 
 
+def test_belief_shaping_charges_the_expected_map_error_from_the_first_decision_to_the_end(
+        paper_world):
+    """train.dqn.belief_shaping k: every transition also pays k (map_sd_prev - map_sd), the RMSE
+    the robot expects of its map at its decisions (and, for the last transition, at the end), so
+    over the same decisions each robot's return moves by k (map_sd at its first decision -
+    map_sd at the end); the paper's reward and the episode are untouched."""
+    from pipeline.agents.baselines import NearestFrontier
+    from pipeline.agents.training import learner_reward_params, reward_params
+    from pipeline.sim.episode import TeamEnv
+    from pipeline.sim.rollout import run_episode
+    cfg = load_config("paper", ["train.dqn.belief_shaping=200"])
+    rp, shaped = reward_params(cfg), learner_reward_params(cfg)
+    assert shaped == dataclasses.replace(rp, r_incre=rp.r_incre * 5.0, belief_shaping=200.0)
+    assert learner_reward_params(load_config("paper")).belief_shaping == 0.0
+    assert reward(dataclasses.replace(RP, belief_shaping=200.0), 2.0, 12.0, 100.0, 300.0, 0.5,
+                  0.47, 0.5, 0.30, 0.28) == pytest.approx(
+        reward(RP, 2.0, 12.0, 100.0, 300.0, 0.5, 0.47, 0.5) + 200.0 * 0.02)
+    first: dict[int, float] = {}
+
+    def note_first(env, obs, action, k):
+        first.setdefault(obs.robot, obs.map_sd)
+
+    sim = dataclasses.replace(cfg.sim, episode=dataclasses.replace(cfg.sim.episode,
+                                                                  sigma_max=1e9))
+    runs, ends = [], []
+    for p in (rp, dataclasses.replace(rp, belief_shaping=200.0)):
+        env = TeamEnv(paper_world, sim)
+        runs.append(run_episode(env, NearestFrontier(), seed=5, rp=p, on_decision=note_first))
+        ends.append([env.observe(r).map_sd for r in range(env.n)])
+    assert runs[0].terminated and runs[0].decisions == runs[1].decisions
+    np.testing.assert_allclose(runs[1].sigma, runs[0].sigma)
+    np.testing.assert_allclose(ends[0], ends[1])
+    want = [200.0 * (first[r] - ends[0][r]) for r in range(cfg.sim.team_size)]
+    np.testing.assert_allclose(runs[1].returns - runs[0].returns, want, atol=1e-9)
+    assert np.abs(want).max() > 10.0   # the expected error grew: the test can see the term
+
+
 def test_a_training_episode_the_simulator_cannot_finish_is_logged_not_raised(tmp_path,
                                                                              monkeypatch):
     """gtsam may find a system indeterminate mid-episode: that episode's row says why, its

@@ -47,13 +47,15 @@ def reward_params(cfg: Config) -> RewardParams:
 
 def learner_reward_params(cfg: Config) -> RewardParams:
     """The reward the training episodes pay the learner: the paper's, with r_incre times
-    train.dqn.incre_scale (the greedy episodes of the held-out and validation evidence, and the
-    evaluation, pay the paper's, `reward_params`)."""
+    train.dqn.incre_scale and train.dqn's shaping terms (the greedy episodes of the held-out and
+    validation evidence, and the evaluation, pay the paper's, `reward_params`)."""
     rp = reward_params(cfg)
-    scale, k = cfg.train.dqn.incre_scale, cfg.train.dqn.sigma_shaping
-    if scale != 1.0:
-        rp = dataclasses.replace(rp, r_incre=rp.r_incre * scale)
-    return rp if k == 0.0 else dataclasses.replace(rp, sigma_shaping=k)
+    d = cfg.train.dqn
+    if d.incre_scale != 1.0:
+        rp = dataclasses.replace(rp, r_incre=rp.r_incre * d.incre_scale)
+    if d.sigma_shaping != 0.0:
+        rp = dataclasses.replace(rp, sigma_shaping=d.sigma_shaping)
+    return rp if d.belief_shaping == 0.0 else dataclasses.replace(rp, belief_shaping=d.belief_shaping)
 
 
 def net_params(cfg: Config) -> NetParams:

@@ -25,7 +25,7 @@ from pipeline.mapping.virtual_map import VirtualMap, VirtualMapParams, VirtualMa
 from pipeline.noise import NoiseModel
 from pipeline.sim.comms import CommParams, Comms
 from pipeline.sim.estimators import RobotEstimators
-from pipeline.sim.observation import Observation
+from pipeline.sim.observation import Observation, expected_map_rmse
 
 
 @dataclass(frozen=True)
@@ -291,8 +291,8 @@ class TeamKnowledge:
         obs_cov = self.covariances(vm.observers, r)
         vm.refresh(flat[start[obs_robot] + obs_index], obs_cov)
         graph_keys = [pose_keys(s, rows_of[s]) for s in traj_idx]
-        traces = [np.einsum("kii->k", self.covariances(ks, r)) if ks else np.empty(0)
-                  for ks in graph_keys]
+        graph_covs = [self.covariances(ks, r) if ks else np.empty((0, 3, 3)) for ks in graph_keys]
+        traces = [np.einsum("kii->k", c) for c in graph_covs]
         lm_cov = self.covariances([landmark_key(j) for j in lm_ids.tolist()], r)
         fr = find_frontiers(vm, slam.current[r], lm_ids, lm_xy, local.goals,
                             self.frontier_params)
@@ -310,7 +310,9 @@ class TeamKnowledge:
             landmark_ids=lm_ids, landmark_xy=lm_xy.copy(),
             landmark_cov=lm_cov.reshape(-1, 2, 2), teammate_goals=finite_goals(local.goals),
             virtual_map=VirtualMapView(vm), noise=self.noise, sensor_range=self.sensor_range,
-            step_length=self.step_length)
+            step_length=self.step_length,
+            map_sd=expected_map_rmse(local.n_poses, {s: c for s, c in zip(traj_idx, graph_covs)},
+                                     r, slam.current_cov[r], lm_cov.reshape(-1, 2, 2)))
 
     def _pose_landmark_edges(self, local: LocalMap, traj_idx: list[int], rows_of: list,
                              lm_ids: np.ndarray) -> np.ndarray:

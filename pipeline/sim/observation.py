@@ -33,3 +33,34 @@ class Observation:
     noise: NoiseModel           # the sensors' noise model
     sensor_range: float         # sonar range, m
     step_length: float          # metres per simulation step
+    map_sd: float = float("nan")  # its local map's expected RMSE under its covariances, m
+                                  # (`expected_map_rmse`)
+
+
+def expected_map_rmse(n_poses: np.ndarray, pose_covs: dict[int, np.ndarray], robot: int,
+                      current_cov: np.ndarray, landmark_cov: np.ndarray) -> float:
+    """The RMSE a robot expects of its local map, from its marginal covariances alone:
+    sqrt(E[sigma^2]) with sigma the position RMSE over every pose it knows and every landmark
+    (`pipeline.sim.errors`), E[|e|^2] of a variable the trace of its position covariance.
+
+    n_poses (n,): the poses it knows of each robot; pose_covs: robot -> (k, 3, 3) covariances of
+    that robot's graph vertices (keyframes and a teammate's newest pose), which stand for all of
+    the robot's poses (their mean trace times n_poses); `robot`'s own newest pose, current_cov
+    (3, 3), is one of its vertices; landmark_cov (m, 2, 2). NaN when it knows nothing.
+    """
+    total, count = 0.0, 0
+    for s, n in enumerate(np.asarray(n_poses, int).tolist()):
+        if n == 0:
+            continue
+        c = pose_covs.get(s, np.empty((0, 3, 3)))
+        tr = c[:, 0, 0] + c[:, 1, 1]
+        if s == robot:
+            tr = np.r_[tr, current_cov[0, 0] + current_cov[1, 1]]
+        if len(tr) == 0:
+            continue
+        total += n * float(tr.mean())
+        count += n
+    lm = np.asarray(landmark_cov).reshape(-1, 2, 2)
+    total += float((lm[:, 0, 0] + lm[:, 1, 1]).sum())
+    count += len(lm)
+    return float(np.sqrt(total / count)) if count else float("nan")

@@ -13,7 +13,9 @@ Beyond the paper, for a learner only: `sigma_shaping` k adds k (sigma_{t-1} - si
 transition (0, the paper's reward, adds nothing). Over a robot's decisions these terms sum to
 k (sigma_0 - sigma_T): without discounting, the shaped return charges the map's final error
 itself, where r_incre pays only drops above delta_sigma_min and a growing error costs nothing
-until sigma_max.
+until sigma_max. `belief_shaping` k adds k (sd_{t-1} - sd_t) with sd the local map's RMSE the
+robot expects from its own covariances (`Observation.map_sd`): the same charge of the final error,
+but of its expectation over the noise, which a policy can observe, rather than of one draw of it.
 
 The paper writes eta_t > eta_min in Eq. 8 and calls eta_min "the minimum final exploration ratio
 for a successful exploration"; the episode ends, and counts as a success, at eta >= eta_min.
@@ -36,6 +38,7 @@ class RewardParams:
     beta: float
     delta_sigma_min: float
     sigma_shaping: float = 0.0
+    belief_shaping: float = 0.0
 
 
 def explored(eta: float, eta_min: float) -> bool:
@@ -44,10 +47,13 @@ def explored(eta: float, eta_min: float) -> bool:
 
 
 def reward(p: RewardParams, d_prev: float, d: float, s_prev: float, s: float,
-           sigma_prev: float, sigma: float, eta: float) -> float:
+           sigma_prev: float, sigma: float, eta: float, sd_prev: float = 0.0,
+           sd: float = 0.0) -> float:
     base = p.r_step + p.alpha * (d - d_prev) + p.beta * (s - s_prev)
     if p.sigma_shaping:
         base += p.sigma_shaping * (sigma_prev - sigma)
+    if p.belief_shaping:
+        base += p.belief_shaping * (sd_prev - sd)
     if sigma > p.sigma_max:
         return base + p.r_end
     if explored(eta, p.eta_min):

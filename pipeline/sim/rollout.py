@@ -79,19 +79,23 @@ def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
         policy.reset(seed)
     n = env.n
     returns = np.zeros(n)
-    pending: dict[int, tuple] = {}   # robot -> (graph, action, d, s, sigma, t) at its decision
+    pending: dict[int, tuple] = {}   # robot -> (graph, action, d, s, sigma, map_sd, t) at its decision
     records: list[dict] = []
     decisions = 0
 
-    def close(r: int, next_state, terminated: bool) -> None:
-        state, action, d0, s0, sig0, t0 = pending.pop(r)
+    def close(r: int, next_obs, terminated: bool) -> None:
+        state, action, d0, s0, sig0, sd0, t0 = pending.pop(r)
         sig = float(env.last_errors["sigma"][r])
+        sd = 0.0
+        if rp.belief_shaping:   # the end's expected error too: one more observation per robot
+            sd = (next_obs if next_obs is not None else env.observe(r)).map_sd
         rew = reward(rp, d0, float(env.distance[r]), s0, env.explored_area(r), sig0, sig,
-                     env.exploration_ratio())
+                     env.exploration_ratio(), sd0, sd)
         returns[r] += rew
         if on_transition is not None:
-            on_transition(RobotTransition(r, state, action, rew, next_state, terminated,
-                                          steps=env.t - t0))
+            on_transition(RobotTransition(r, state, action, rew,
+                                          None if next_obs is None else next_obs.graph,
+                                          terminated, steps=env.t - t0))
 
     while True:
         goals = {}
@@ -99,7 +103,7 @@ def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
             t0 = time.perf_counter()
             obs = env.observe(r)
             if r in pending:
-                close(r, obs.graph, terminated=False)
+                close(r, obs, terminated=False)
             action = int(policy.choose(obs))
             seconds = time.perf_counter() - t0
             if not 0 <= action < len(obs.frontiers):
@@ -108,15 +112,14 @@ def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
                 on_decision(env, obs, action, decisions)
             goals[r] = obs.frontiers.xy[action]
             pending[r] = (obs.graph, action, float(env.distance[r]), env.explored_area(r),
-                          float(env.last_errors["sigma"][r]), env.t)
+                          float(env.last_errors["sigma"][r]), obs.map_sd, env.t)
             if keep_records:
                 records.append(_decision_record(env, r, obs, action, seconds, decisions))
             decisions += 1
         ready, term, trunc, _ = env.step(goals)
         if term or trunc:
             for r in sorted(pending):
-                nxt = None if term else env.observe(r).graph
-                close(r, nxt, terminated=term)
+                close(r, None if term else env.observe(r), terminated=term)
             break
     e = env.last_errors
     return EpisodeSummary(steps=env.t, why=env.why, terminated=term, truncated=trunc,
