@@ -190,6 +190,31 @@ def test_a_folder_without_manifest_is_replaced(tmp_path):
     assert sorted(p.name for p in stale.iterdir()) == ["manifest.json", "x.txt"]
 
 
+def test_a_source_edited_while_its_stage_runs_stops_the_next_stage_naming_both_keys(tmp_path):
+    """The run's output stays under the key of its start; the stage after it, whose input key
+    now moved, is not run against a folder that does not exist."""
+    (tmp_path / "code").mkdir()
+    src = tmp_path / "code" / "a.py"
+    src.write_text("# a\n")
+
+    def run_a(cfg, inputs, out):
+        (out / "x.txt").write_text("a")
+        src.write_text("# a, edited\n")
+
+    def run_b(cfg, inputs, out):
+        raise AssertionError("b must not run")
+
+    pipe = Pipeline({"a": Stage("a", "data", ("maps",), (), ("a.py",), run_a),
+                     "b": Stage("b", "results", ("maps",), ("a",), (), run_b)}, root=tmp_path,
+                    code_root=tmp_path / "code")
+    cfg = load_config("smoke")
+    old = pipe.folder("a", cfg)
+    with pytest.raises(CacheError, match="changed while it ran") as err:
+        pipe.ensure("b", cfg, log=lambda s: None)
+    assert old.name in str(err.value) and pipe.folder("a", cfg).name in str(err.value)
+    assert (old / "manifest.json").is_file()
+
+
 # 5: interrupts end workers and leave nothing behind -------------------------------------------
 def _children(pid: int) -> set[int]:
     out = set()
