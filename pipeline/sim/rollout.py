@@ -63,6 +63,7 @@ def _decision_record(env: TeamEnv, r: int, obs, action: int, seconds: float,
         "etheta": float(e["current_error"][r, 2]), "theta_est": float(obs.pose[2]),
         "cxx": float(cov[0, 0]), "cxy": float(cov[0, 1]), "cyy": float(cov[1, 1]),
         "ctt": float(cov[2, 2]), "map_aopt": obs.virtual_map.a_optimality()[1],
+        "map_sd": obs.map_sd,
         "decision_ms": 1e3 * seconds,
     }
 
