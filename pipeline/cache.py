@@ -227,8 +227,8 @@ class Pipeline:
             for stage, vcfg in self._variants(n, cfg).values():
                 self.ensure(stage, vcfg, log)
             done[n] = self._ensure_one(n, cfg, log)
-            now = self.folder(n, cfg)
-            if now != done[n]:   # what comes next would look for it under the new key
+            now = self.folder(n, cfg) if n != name else done[n]
+            if now != done[n]:   # the stages after it would look for it under the new key
                 raise CacheError(
                     f"{n}: a file its key hashes changed while it ran (key {done[n].name} -> "
                     f"{now.name}); {self._shown(done[n])} holds the run under the old key: undo "
