@@ -49,13 +49,9 @@ def learner_reward_params(cfg: Config) -> RewardParams:
     """The reward the training episodes pay the learner: the paper's, with r_incre times
     train.dqn.incre_scale and train.dqn's shaping terms (the greedy episodes of the held-out and
     validation evidence, and the evaluation, pay the paper's, `reward_params`)."""
-    rp = reward_params(cfg)
-    d = cfg.train.dqn
-    if d.incre_scale != 1.0:
-        rp = dataclasses.replace(rp, r_incre=rp.r_incre * d.incre_scale)
-    if d.sigma_shaping != 0.0:
-        rp = dataclasses.replace(rp, sigma_shaping=d.sigma_shaping)
-    return rp if d.belief_shaping == 0.0 else dataclasses.replace(rp, belief_shaping=d.belief_shaping)
+    rp, d = reward_params(cfg), cfg.train.dqn
+    return dataclasses.replace(rp, r_incre=rp.r_incre * d.incre_scale,
+                               sigma_shaping=d.sigma_shaping, belief_shaping=d.belief_shaping)
 
 
 def net_params(cfg: Config) -> NetParams:

@@ -311,8 +311,8 @@ class TeamKnowledge:
             landmark_cov=lm_cov.reshape(-1, 2, 2), teammate_goals=finite_goals(local.goals),
             virtual_map=VirtualMapView(vm), noise=self.noise, sensor_range=self.sensor_range,
             step_length=self.step_length,
-            map_sd=expected_map_rmse(local.n_poses, {s: c for s, c in zip(traj_idx, graph_covs)},
-                                     r, slam.current_cov[r], lm_cov.reshape(-1, 2, 2)))
+            map_sd=expected_map_rmse(local.n_poses, dict(zip(traj_idx, graph_covs)), r,
+                                     slam.current_cov[r], lm_cov.reshape(-1, 2, 2)))
 
     def _pose_landmark_edges(self, local: LocalMap, traj_idx: list[int], rows_of: list,
                              lm_ids: np.ndarray) -> np.ndarray:

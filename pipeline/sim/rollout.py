@@ -80,7 +80,8 @@ def run_episode(env: TeamEnv, policy, seed: int, rp: RewardParams,
         policy.reset(seed)
     n = env.n
     returns = np.zeros(n)
-    pending: dict[int, tuple] = {}   # robot -> (graph, action, d, s, sigma, map_sd, t) at its decision
+    # robot -> (graph, action, d, s, sigma, map_sd, t) at its decision
+    pending: dict[int, tuple] = {}
     records: list[dict] = []
     decisions = 0
 
