@@ -16,7 +16,8 @@ from pathlib import Path
 from pipeline.config import ConfigError, available_configs, load_config
 
 COMMANDS = ("maps", "train", "select", "evaluate", "tables", "figures", "all", "status", "diff",
-            "bench", "ship", "ablation", "headroom", "choices")
+            "bench", "ship", "ablation", "headroom", "choices",
+            "imitate")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -30,6 +31,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="diff: compare with results/reference/NAME.json at --base")
     ap.add_argument("--against", action="append", default=[], metavar="NAME",
                     help="ablation: a config whose learned policy to compare (repeatable)")
+    ap.add_argument("--headroom", action="append", default=[], metavar="KEY",
+                    help="imitate: a finished headroom run whose decisions to pool (repeatable)")
     ap.add_argument("--check", action="store_true",
                     help="diff: exit 1 when a metric moved beyond tolerance")
     return ap
@@ -122,6 +125,9 @@ def _run(args, cfg, pipe) -> int:
     if args.command == "ablation":
         from pipeline.stages import ablation
         return ablation.main(cfg, pipe, args.against, args.overrides)
+    if args.command == "imitate":
+        from pipeline.stages import imitate
+        return imitate.main(cfg, pipe, args.headroom)
     if args.command == "ship":
         from pipeline.stages import shipped
         shipped.ship(cfg, pipe)
@@ -136,7 +142,8 @@ def _run(args, cfg, pipe) -> int:
                 pipe.ensure(t, with_seed(cfg, s))
         else:
             folder = pipe.ensure(t, cfg)
-            if t in ("headroom", "choices"):
+            if t in ("headroom", "choices",
+            "imitate"):
                 print((folder / "table.md").read_text(), end="")
                 print(f"{t}: rows in {folder.relative_to(pipe.root)}/"
                       f"{'rows' if t == 'headroom' else 'choices'}.csv", file=sys.stderr)

@@ -426,6 +426,15 @@ class NearestRevisitConfig:
 
 
 @dataclass
+class NearestPeriodicConfig:
+    # Ours: the team's decisions between two scheduled revisits, and the first one; 12 and 3 are
+    # the headroom lookahead's schedule, whose departures the rule reads (docs/training.md,
+    # "What the lookahead knows"); every 24th and 36th mapped less accurately on the base cell.
+    every: int = spec(12, ge=1)
+    start: int = spec(3, ge=0)
+
+
+@dataclass
 class NearestEMConfig(EMConfig):
     # Ours: EM decides while the robot's pose covariance trace exceeds this (m^2 + rad^2), nearest
     # frontier otherwise; its EM constants are its own copy of `em`'s. 0.3-1.0 were no better
@@ -446,6 +455,7 @@ class LearnedCautiousConfig:
 class PlannersConfig:
     cost_utility: CostUtilityConfig = field(default_factory=CostUtilityConfig)
     nearest_revisit: NearestRevisitConfig = field(default_factory=NearestRevisitConfig)
+    nearest_periodic: NearestPeriodicConfig = field(default_factory=NearestPeriodicConfig)
     em: EMConfig = field(default_factory=EMConfig)
     nearest_em: NearestEMConfig = field(default_factory=NearestEMConfig)
     learned_cautious: LearnedCautiousConfig = field(default_factory=LearnedCautiousConfig)
@@ -606,6 +616,21 @@ class HeadroomConfig:
 
 
 @dataclass
+class ImitationConfig:
+    # `python -m pipeline imitate` (`pipeline.lookahead_imitation`): each network's copy is
+    # fine-tuned from its trained weights for `epochs` passes (Adam at `lr`, batches of `batch`
+    # decisions) over the labels of a `fraction` of the other maps' episodes (drawn with `seed`),
+    # logits `scale` x Q over the candidates. Ours: 5, 15 and 40 epochs agreed with the labels
+    # equally (docs/training.md, "What the lookahead knows").
+    epochs: int = spec(15, ge=1)
+    lr: float = spec(3e-4, gt=0.0)
+    batch: int = spec(32, ge=1)
+    scale: float = spec(50.0, gt=0.0)
+    fraction: float = spec(1.0, gt=0.0, le=1.0)
+    seed: int = spec(0, ge=0)
+
+
+@dataclass
 class Config:
     # The config's name, set from the file name when loading; used for results/NAME/ folders.
     name: str = "default"
@@ -620,6 +645,7 @@ class Config:
     diff: DiffConfig = field(default_factory=DiffConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
     headroom: HeadroomConfig = field(default_factory=HeadroomConfig)
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ POLICIES = {
     "nearest": ("pipeline.agents.baselines:NearestFrontier", None),
     "random": ("pipeline.agents.baselines:RandomFrontier", None),
     "nearest_revisit": ("pipeline.agents.baselines:NearestRevisit", "nearest_revisit"),
+    "nearest_periodic": ("pipeline.agents.baselines:NearestPeriodic", "nearest_periodic"),
     "cost_utility": ("pipeline.agents.baselines:CostUtility", "cost_utility"),
     "em": ("pipeline.agents.em:EMPlanner", "em"),
     "nearest_em": ("pipeline.agents.em:NearestEM", "nearest_em"),

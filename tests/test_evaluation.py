@@ -223,6 +223,31 @@ def test_nearest_revisit_radius_limits_the_revisits():
     assert revisit_when_uncertain(allowed, kind, dist, 0.7, 0.6, radius=8.0) == 2
 
 
+def test_nearest_periodic_revisits_on_its_schedule_only():
+    """At decisions start, start + every, ... of the team the nearest allowed revisiting frontier
+    (nearest frontier's choice when none is allowed), nearest frontier's at every other; reset
+    restarts the count."""
+    from types import SimpleNamespace
+
+    from pipeline import methods
+    from pipeline.agents.baselines import NearestPeriodic
+    xy = np.array([[3.0, 0.0], [9.0, 0.0], [1.0, 0.0], [0.0, 6.0]])
+    kind = np.array([EXPLORATION, REVISIT, EXPLORATION, REVISIT])
+    obs = SimpleNamespace(frontiers=SimpleNamespace(xy=xy, kind=kind, allowed=np.ones(4, bool)),
+                          pose=np.zeros(3))
+    policy = NearestPeriodic(every=3, start=1)
+    assert [policy.choose(obs) for _ in range(8)] == [2, 3, 2, 2, 3, 2, 2, 3]
+    policy.reset(7)
+    assert [policy.choose(obs) for _ in range(2)] == [2, 3]
+    obs.frontiers.allowed[3] = False      # the nearer revisit forbidden: the other one
+    assert [policy.choose(obs) for _ in range(3)] == [2, 2, 1]
+    obs.frontiers.allowed[1] = False      # none allowed: nearest frontier's choice
+    assert [policy.choose(obs) for _ in range(3)] == [2, 2, 2]
+    built = methods.build("nearest_periodic", params=methods.planner_params(
+        "nearest_periodic", load_config("paper").planners))
+    assert (built.every, built.start) == (12, 3)
+
+
 def test_cost_utility_avoids_a_teammates_goal(env):
     p = env.knowledge.slam.current[0, :2]
     env.knowledge.comms.latest[0][1].payload.goal[:] = p + [5.0, 0.0]  # teammate 1 heads there

@@ -97,6 +97,33 @@ class NearestRevisit:
                                       self.trace, self.radius)
 
 
+class NearestPeriodic:
+    """Nearest frontier that closes a loop on a schedule rather than when lost: at every
+    `every`-th decision of the team from decision `start` (counted over all robots, as the
+    lookahead planner of `pipeline.headroom` counts its lookahead decisions) the deciding robot
+    takes the nearest allowed revisiting frontier (Euclidean from its estimated pose), nearest
+    frontier's choice at every other decision and when none is allowed. The belief lookahead's
+    gain over nearest frontier read as a rule: its departures are mostly that revisit
+    (docs/training.md, "What the lookahead knows")."""
+    name = "nearest_periodic"
+
+    def __init__(self, every: int = 12, start: int = 3):
+        self.every, self.start, self.k = every, start, 0
+
+    def reset(self, seed: int) -> None:
+        self.k = 0
+
+    def choose(self, obs) -> int:
+        k, self.k = self.k, self.k + 1
+        fr = obs.frontiers
+        d = np.linalg.norm(fr.xy - obs.pose[:2], axis=1)
+        if k >= self.start and (k - self.start) % self.every == 0:
+            revisit = fr.allowed & (fr.kind == REVISIT)
+            if revisit.any():
+                return int(np.argmin(np.where(revisit, d, np.inf)))
+        return preferred_exploration(fr.allowed, fr.kind, d)
+
+
 def task_penalty(xy: np.ndarray, teammate_goals: np.ndarray, radius: float) -> np.ndarray:
     """Task-allocation penalty in [0, 1] of candidate goals (K, 2): 1 on a teammate's goal,
     falling linearly to 0 at `radius` from it (the nearest teammate goal counts)."""
