@@ -56,7 +56,7 @@ def quick_training(*overrides: str):
 # ~80 s to build). Under pytest-xdist (`make test` runs `-n 2`) they go to one worker, so the
 # fixture is built once; every other test is sent on its own. (xdist's own `--dist loadgroup`
 # cannot do it under pytest 9: it renames the collected items, which pytest 9 no longer allows.)
-SMOKE_OUTPUT_MODULES = ("tests/test_analysis.py", "tests/test_choices.py",
+SMOKE_OUTPUT_MODULES = ("tests/test_analysis.py", "tests/test_choices.py", "tests/test_imitation.py",
                         "tests/test_reliability.py", "tests/test_shipped.py")
 
 

@@ -121,3 +121,32 @@ def test_imitate_names_what_is_missing(tmp_path, monkeypatch, capsys):
     assert main(["imitate", "--config", "smoke", "--headroom", "0123456789abcdef"]) == 2
     assert "no finished run at results/headroom/0123456789abcdef" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())   # checked before any policy was trained
+
+
+def test_imitate_reads_a_headroom_run_and_prints_both_targets(smoke_outputs, tmp_path, capsys):
+    """The command on a smoke headroom run and the smoke policies: a table per target with each
+    seed's network as trained and fine-tuned and the references; a run of another world refused."""
+    import json
+    import shutil
+
+    from pipeline.cache import Pipeline
+    from pipeline.config import ConfigError
+    from pipeline.stages import STAGES
+    from pipeline.stages import imitate
+    root, _ = smoke_outputs
+    shutil.copytree(root, tmp_path / "root")
+    over = ["headroom.maps=2", "headroom.every=4", "headroom.start=2", "headroom.draws=2",
+            "headroom.workers=1", "imitation.epochs=2"]
+    cfg = load_config("smoke", over)
+    pipe = Pipeline(STAGES, root=tmp_path / "root")
+    key = pipe.ensure("headroom", cfg, log=lambda s: None).name
+    assert imitate.main(cfg, pipe, [key]) == 0
+    out = capsys.readouterr().out
+    assert out.count("labels by ") == 2
+    for s in cfg.train.seeds:
+        assert f"| seed {s}, as trained |" in out and f"| seed {s}, fine-tuned on the labels |" in out
+    assert "| always the second candidate |" in out
+    other = load_config("smoke", over + ["sim.episode.max_steps=123"])
+    manifest = json.loads((pipe.folder("headroom", cfg) / "manifest.json").read_text())
+    with pytest.raises(ConfigError, match="another simulator"):
+        imitate.run_config(other, manifest, key)

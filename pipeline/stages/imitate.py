@@ -13,7 +13,7 @@ command, not a cached stage: the headroom runs it reads are named, not derived f
 (each takes 13-33 minutes on 2 cores), and it writes nothing.
 """
 
-import functools
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -23,7 +23,7 @@ import pandas as pd
 from pipeline.agents.training import net_params
 from pipeline.analysis.choices import choices_table, pick_worth
 from pipeline.cache import Pipeline, stage_config
-from pipeline.config import Config, ConfigError, load_config, params_from
+from pipeline.config import Config, ConfigError, params_from
 from pipeline.lookahead_imitation import (TARGETS, ImitationParams, crossfit_picks,
                                           decision_graphs, label, labelled_decisions,
                                           reference_picks, split_label_agreement,
@@ -47,9 +47,10 @@ def run_config(cfg: Config, manifest: dict, key: str) -> Config:
     rec = manifest.get("config", {})
     if manifest.get("stage") != "headroom" or "headroom" not in rec:
         raise ConfigError(f"--headroom {key}: not a headroom run")
-    h = rec["headroom"]
-    rc = load_config(cfg.name, [f"evaluate.base_seed={rec['evaluate.base_seed']}"]
-                     + [f"{k}={h[k.split('.')[1]]}" for k in RUN_KEYS[1:]])
+    h = {k.split(".")[1]: rec["headroom"][k.split(".")[1]] for k in RUN_KEYS[1:]}
+    rc = dataclasses.replace(
+        cfg, headroom=dataclasses.replace(cfg.headroom, **h),
+        evaluate=dataclasses.replace(cfg.evaluate, base_seed=rec["evaluate.base_seed"]))
     if json.loads(json.dumps(stage_config(headroom_stage.STAGE, rc))) != rec:
         raise ConfigError(f"--headroom {key}: made with another simulator, reward or tables "
                           f"section than config {cfg.name}'s (config "
