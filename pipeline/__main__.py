@@ -142,8 +142,7 @@ def _run(args, cfg, pipe) -> int:
                 pipe.ensure(t, with_seed(cfg, s))
         else:
             folder = pipe.ensure(t, cfg)
-            if t in ("headroom", "choices",
-            "imitate"):
+            if t in ("headroom", "choices"):
                 print((folder / "table.md").read_text(), end="")
                 print(f"{t}: rows in {folder.relative_to(pipe.root)}/"
                       f"{'rows' if t == 'headroom' else 'choices'}.csv", file=sys.stderr)
