@@ -16,7 +16,6 @@ command, not a cached stage: the headroom runs it reads are named, not derived f
 import dataclasses
 import json
 import sys
-from pathlib import Path
 
 import pandas as pd
 
@@ -35,11 +34,6 @@ from pipeline.stages import maps as maps_stage
 from pipeline.stages.choices import jobs
 from pipeline.stages.tables import markdown
 
-RUN_KEYS = ("evaluate.base_seed", "headroom.maps", "headroom.seeds", "headroom.score",
-            "headroom.every", "headroom.start", "headroom.candidates", "headroom.draws",
-            "headroom.state")
-
-
 def run_config(cfg: Config, manifest: dict, key: str) -> Config:
     """The config the headroom run `key` was made with: the running config with its headroom
     section and base seed. A run whose simulator, reward or tables differ from the running
@@ -47,7 +41,9 @@ def run_config(cfg: Config, manifest: dict, key: str) -> Config:
     rec = manifest.get("config", {})
     if manifest.get("stage") != "headroom" or "headroom" not in rec:
         raise ConfigError(f"--headroom {key}: not a headroom run")
-    h = {k.split(".")[1]: rec["headroom"][k.split(".")[1]] for k in RUN_KEYS[1:]}
+    # the run's headroom section as recorded (workers stay out of it); a field the schema no
+    # longer has is left to the comparison below
+    h = {k: v for k, v in rec["headroom"].items() if hasattr(cfg.headroom, k)}
     rc = dataclasses.replace(
         cfg, headroom=dataclasses.replace(cfg.headroom, **h),
         evaluate=dataclasses.replace(cfg.evaluate, base_seed=rec["evaluate.base_seed"]))
