@@ -257,3 +257,100 @@ def test_indeterminate_marginal_falls_back_to_the_joint_marginals(paper_world, p
     slam.isam = _Indeterminate(slam.isam._isam, "some other gtsam error")
     with pytest.raises(RuntimeError, match="some other"):
         slam.covariance(keys[0])
+
+
+class _IndeterminateUpdate:
+    """An iSAM2 whose next `update` raises what gtsam raises on an ill-conditioned incremental
+    state (or `message`), before touching anything; everything else is the real iSAM2's."""
+
+    def __init__(self, isam, message="Indeterminate linear system detected while working near "
+                                     "variable 6989586621679010004 (Symbol: a212)."):
+        self._isam, self._message = isam, message
+
+    def update(self, *args):
+        raise RuntimeError(self._message)
+
+    def __getattr__(self, name):
+        return getattr(self._isam, name)
+
+
+def _loop_measurements(seed=5):
+    """A landmark seen, a square loop out of its sight, the landmark again: (kind, args) per
+    update of one robot."""
+    rng = np.random.default_rng(seed)
+    truth, lm, out = np.zeros(3), np.array([2.0, -3.0]), []
+
+    def sighting():
+        d = lm - truth[:2]
+        return ("landmarks", (0, np.array([0]), np.array([np.arctan2(d[1], d[0]) - truth[2]]),
+                              np.array([np.hypot(*d)])))
+    out.append([sighting()])
+    for _ in range(4):
+        for turn, dist, count in ((0.0, 1.0, 12), (np.deg2rad(15.0), 0.0, 6)):
+            for _ in range(count):
+                new = move(truth, turn, dist)
+                out.append([("odometry", (0, odometry(truth, new, dist, SIG, rng), dist))])
+                truth = new
+    out.append([sighting()])
+    return out
+
+
+def _feed(slam, updates):
+    for batch in updates:
+        for kind, args in batch:
+            getattr(slam, f"add_{kind}")(*args)
+        slam.update()
+
+
+def test_indeterminate_update_restarts_from_every_factor():
+    """Where iSAM2's update raises the indeterminate-system error, a fresh iSAM2 over every factor
+    so far solves it and the SLAM goes on with it: its estimate is the untouched twin's (the same
+    graph, relinearised at once instead of incrementally) and its covariances those of gtsam
+    Marginals over the whole graph at its linearisation point; later updates are incremental
+    again. Where the fresh one raises too, or on any other error, the error stands."""
+    updates = _loop_measurements()
+    twin, slam = _chain(), _chain()
+    _feed(twin, updates[:40])
+    _feed(slam, updates[:39])
+    slam.isam = _IndeterminateUpdate(slam.isam)
+    _feed(slam, updates[39:40])   # new factors and a new variable in the failed update
+    assert slam.restarts == 1 and not isinstance(slam.isam, _IndeterminateUpdate)
+    factors = slam.isam.getFactorsUnsafe()
+    assert factors.size() == twin.isam.getFactorsUnsafe().size()
+    np.testing.assert_allclose(slam.current, twin.current, atol=1e-4)
+    key = pose_key(0, slam.n_poses[0] - 1)
+    joint = gtsam.Marginals(factors, slam.isam.getLinearizationPoint())
+    np.testing.assert_allclose(slam.current_cov[0], joint.marginalCovariance(key), rtol=1e-6)
+    _feed(slam, updates[40:])
+    _feed(twin, updates[40:])
+    assert slam.restarts == 1
+    np.testing.assert_allclose(slam.current, twin.current, atol=1e-4)
+    np.testing.assert_allclose(slam.current_cov, twin.current_cov, rtol=1e-3, atol=1e-9)
+    # the loop closes on the restarted SLAM too
+    assert np.trace(slam.current_cov[0]) < 0.5 * np.trace(
+        _chain_covariance_before_closing(updates))
+
+
+def _chain_covariance_before_closing(updates):
+    s = _chain()
+    _feed(s, updates[:-1])
+    return s.current_cov[0]
+
+
+def test_indeterminate_update_that_a_fresh_isam2_cannot_solve_fails(monkeypatch):
+    import pipeline.mapping.slam as slam_module
+    updates = _loop_measurements()
+    slam = _chain()
+    _feed(slam, updates[:10])
+    real = slam_module.gtsam.ISAM2
+    monkeypatch.setattr(slam_module.gtsam, "ISAM2", lambda *a: _IndeterminateUpdate(real(*a)))
+    slam.isam = _IndeterminateUpdate(slam.isam)
+    with pytest.raises(RuntimeError, match="Indeterminate"):
+        _feed(slam, updates[10:11])
+    monkeypatch.undo()
+    other = _chain()
+    _feed(other, updates[:10])
+    other.isam = _IndeterminateUpdate(other.isam, "some other gtsam error")
+    with pytest.raises(RuntimeError, match="some other"):
+        _feed(other, updates[10:11])
+    assert other.restarts == 0

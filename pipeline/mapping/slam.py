@@ -19,7 +19,11 @@ On a drifted, poorly conditioned estimate iSAM2's `marginalCovariance` can raise
 indeterminate-system error where the graph itself is well posed; a covariance is then read from a
 joint `gtsam.Marginals` of the whole graph at iSAM2's linearisation point (the point its own
 marginals are computed at), built once per update (`fallbacks` counts them). Where that fails
-too, the error stands and the episode fails with it.
+too, the error stands and the episode fails with it. The update itself can raise the same error
+on an incremental state that, eliminated afresh, is well posed (on long chains of odometry with
+no loop closure, robots without communication): the update is then solved by a fresh iSAM2 over
+every factor so far, from the failed one's linearisation point, which the episode goes on with
+(`restarts` counts them); where that raises too, the episode fails.
 """
 
 from dataclasses import dataclass
@@ -111,7 +115,9 @@ class TeamSlam:
             raise ValueError(f"team size must be 1..{MAX_ROBOTS}, got {n_robots}")
         self.n = n_robots
         self.noise = NoiseModels(noise, params)
+        self._params = params
         self.isam = gtsam.ISAM2(isam2_params(params))
+        self._factors = gtsam.NonlinearFactorGraph()  # every factor so far (for a restart)
         self.n_poses = [0] * n_robots          # poses of each robot in the graph
         self.landmarks: dict[int, int] = {}    # landmark id -> robot that first observed it
         self.current = np.zeros((n_robots, 3))  # estimate of each robot's newest pose
@@ -129,6 +135,7 @@ class TeamSlam:
         self._estimate_cache: tuple[int, tuple] | None = None
         self.fallbacks = 0                      # covariances read from the joint Marginals
         self._fallback: tuple[int, gtsam.Marginals] | None = None
+        self.restarts = 0                       # updates solved by a fresh iSAM2
 
     # -- building the graph ----------------------------------------------------------------------
     def initialize(self, start0: np.ndarray, observed: np.ndarray, z: np.ndarray) -> None:
@@ -197,7 +204,13 @@ class TeamSlam:
         """One iSAM2 update with everything added since the last one; refreshes current poses."""
         if self.updates is not None:
             self.updates.append((self._graph, self._values))
-        self.isam.update(self._graph, self._values)
+        self._factors.push_back(self._graph)
+        try:
+            self.isam.update(self._graph, self._values)
+        except RuntimeError as err:
+            if INDETERMINATE not in str(err):
+                raise
+            self._restart()
         self.version += 1
         self._graph = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
@@ -209,6 +222,20 @@ class TeamSlam:
             p = self.isam.calculateEstimatePose2(k)
             self.current[r] = (p.x(), p.y(), p.theta())
             self.current_cov[r] = self.covariance(k)
+
+    def _restart(self) -> None:
+        """Solve this update with a fresh iSAM2 over every factor so far, from the failed one's
+        linearisation point (this update's new variables at their initial guesses), and go on
+        with it; its error stands where the fresh one raises too."""
+        theta = gtsam.Values(self.isam.getLinearizationPoint())
+        for key in self._values.keys():
+            if not theta.exists(key):
+                theta.insert(key, self._values.atPoint2(key) if gtsam.Symbol(key).chr() == ord("l")
+                             else self._values.atPose2(key))
+        isam = gtsam.ISAM2(isam2_params(self._params))
+        isam.update(self._factors, theta)
+        self.isam = isam
+        self.restarts += 1
 
     # -- reading the solution --------------------------------------------------------------------
     def estimate(self) -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
