@@ -12,6 +12,7 @@ comparisons are paired. `run_task` never raises: an episode that fails is return
 
 import copy
 import dataclasses
+import functools
 import traceback
 from dataclasses import dataclass
 
@@ -122,13 +123,22 @@ def grid(cfg: Config, map_sets: dict[str, list[MapSpec]], weights: dict[int, byt
     return tasks
 
 
+@functools.lru_cache(maxsize=8)
+def evaluation_network(net: NetParams, weights: bytes):
+    """The Q-network of `weights`, built once per process and shared by its evaluation episodes
+    (greedy, never trained: building PyG's layers costs ~40 ms, as much as a short episode's
+    decisions)."""
+    return load_q(net, weights)
+
+
 def make_policy(task: EvalTask):
     if methods.is_learned(task.method):
         if task.weights is None:
             raise ValueError(f"method {task.method} needs trained weights")
         if task.method in methods.ENSEMBLES:
-            return methods.build(task.method, q=[load_q(task.net, w) for w in task.weights])
-        return methods.build(task.method, q=load_q(task.net, task.weights),
+            return methods.build(task.method,
+                                 q=[evaluation_network(task.net, w) for w in task.weights])
+        return methods.build(task.method, q=evaluation_network(task.net, task.weights),
                              params=dict(task.params))
     return methods.build(task.method, seed=task.episode_seed, params=dict(task.params))
 

@@ -100,6 +100,30 @@ def test_exploration_ratio_of_one_pose_is_the_sensor_disc():
     assert abs(vm.exploration_ratio() - expected) < tol
 
 
+def test_cells_in_range_and_occupancy_against_every_cell():
+    """The cells in range of a point are, in increasing index order, every cell centre within
+    sensor range and at least MIN_RANGE (a scan of the whole grid), inside the grid, on its edges
+    and corners, and beyond it; a cell turns occupied exactly when a landmark lies within
+    landmark_radius + half a cell of its centre, landmarks far away included."""
+    from pipeline.mapping.virtual_map import LOGODDS_FREE, LOGODDS_OCC, MIN_RANGE
+    vm = VirtualMap(PARAMS)
+    rng = np.random.default_rng(4)
+    pts = np.r_[rng.uniform(-3.0, 83.0, (300, 2)), [[0.0, 0.0], [80.0, 80.0], [40.0, 40.0],
+                                                    [0.2, 79.9], [7.0, 40.0], [72.9, 12.0]]]
+    for xy in pts:
+        d = np.hypot(*(vm.centres - xy).T)
+        want = np.flatnonzero((d <= PARAMS.sensor_range) & (d >= MIN_RANGE))
+        np.testing.assert_array_equal(vm.cells_in_range(xy), want)
+    landmarks = rng.uniform(0.0, 80.0, (40, 2))
+    for xy in pts[:60]:
+        vm = VirtualMap(PARAMS)
+        idx = vm.observe_occupancy(np.r_[xy, 0.0], landmarks)
+        near = np.hypot(*(vm.centres[idx, None] - landmarks[None]).transpose(2, 0, 1)).min(1)
+        want = np.where(near <= PARAMS.landmark_radius + 0.5 * PARAMS.cell, LOGODDS_OCC,
+                        LOGODDS_FREE)
+        np.testing.assert_array_equal(vm.logodds[idx], want)
+
+
 def test_observed_cells_get_the_formula_covariance():
     vm = VirtualMap(PARAMS)
     pose, cov = np.array([40.0, 40.0, 0.3]), np.diag([0.04, 0.02, 1e-4])

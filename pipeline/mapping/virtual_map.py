@@ -22,6 +22,7 @@ materially" means here. The re-fold of a cell replays all its observations in th
 original order with current values, exactly what `recompute` does for every cell.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -135,6 +136,9 @@ class VirtualMap:
         o = np.stack(np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing="ij"),
                      -1).reshape(-1, 2)
         self._offsets = o[np.hypot(*o.T) * p.cell <= p.sensor_range + 1.5 * p.cell]
+        # the same offsets as flat indices, for a pose whose disc lies inside the grid
+        self._margin = int(np.abs(self._offsets).max())
+        self._flat_offsets = self._offsets[:, 0] * self.nx + self._offsets[:, 1]
         # observation log of the covariance layer, in fold order: observer k (an id the caller
         # chooses, e.g. a gtsam key) observed cells log_cells[k] and was folded in with a
         # covariance of trace used_trace[k]
@@ -146,10 +150,16 @@ class VirtualMap:
     # -- geometry --------------------------------------------------------------------------------
     def cells_in_range(self, xy: np.ndarray) -> np.ndarray:
         """Indices of the cells whose centres lie within sensor range of `xy` (and >= MIN_RANGE)."""
-        ij = np.floor(np.asarray(xy[:2]) / self.p.cell).astype(int) + self._offsets
-        ij = ij[np.all((ij >= 0) & (ij < self.nx), axis=1)]
-        idx = ij[:, 0] * self.nx + ij[:, 1]
-        d = np.hypot(*(self.centres[idx] - xy[:2]).T)
+        i, j = math.floor(xy[0] / self.p.cell), math.floor(xy[1] / self.p.cell)
+        m, nx = self._margin, self.nx
+        if m <= i < nx - m and m <= j < nx - m:   # the whole disc inside the grid
+            idx = (i * nx + j) + self._flat_offsets
+        else:
+            ij = np.array([i, j]) + self._offsets
+            ij = ij[np.all((ij >= 0) & (ij < nx), axis=1)]
+            idx = ij[:, 0] * nx + ij[:, 1]
+        d = self.centres[idx] - xy[:2]
+        d = np.hypot(d[:, 0], d[:, 1])
         return idx[(d <= self.p.sensor_range) & (d >= MIN_RANGE)]
 
     def cell_of(self, xy: np.ndarray) -> np.ndarray:
@@ -162,9 +172,14 @@ class VirtualMap:
         """Occupancy update from a pose estimate; `landmarks` (k, 2) known landmark estimates."""
         idx = self.cells_in_range(pose)
         upd = np.full(len(idx), LOGODDS_FREE)
+        occupied = self.p.landmark_radius + 0.5 * self.p.cell
+        if len(landmarks):   # those that can be that near a cell in range (a box, 1 m to spare)
+            reach = self.p.sensor_range + occupied + 1.0
+            landmarks = landmarks[(np.abs(landmarks[:, 0] - pose[0]) <= reach)
+                                  & (np.abs(landmarks[:, 1] - pose[1]) <= reach)]
         if len(landmarks):
             d = norms(self.centres[idx, None, :] - landmarks[None]).min(axis=1)
-            upd[d <= self.p.landmark_radius + 0.5 * self.p.cell] = LOGODDS_OCC
+            upd[d <= occupied] = LOGODDS_OCC
         self.logodds[idx] = clip(self.logodds[idx] + upd, LOGODDS_MIN, LOGODDS_MAX)
         return idx
 
