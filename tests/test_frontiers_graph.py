@@ -148,3 +148,38 @@ def test_plot_function_draws_the_episode(nf_run):
     ax = fig.axes[0]
     assert len(ax.collections) >= 1 and len(ax.lines) >= 3 + 3
     fig.canvas.draw()
+
+
+def test_revisit_frontiers_are_the_first_free_direction_of_the_nearest_landmarks(nf_run):
+    """Each decision's revisiting frontiers, by their definition checked point by point: for the
+    known landmarks in order of distance from the robot, the first of the 8 directions (facing
+    the robot, then +-45, +-90, +-135, 180 degrees) whose point revisit_distance away is inside
+    the band, clear of every known landmark and not too near the robot; landmarks with no such
+    point are skipped, and at most max_revisit are taken."""
+    env, observations, _ = nf_run
+    p = env.knowledge.frontier_params
+    size = env.world.size
+    turns = np.deg2rad([0, 45, -45, 90, -90, 135, -135, 180])
+    checked = 0
+    for obs in observations:
+        robot, lms = obs.pose[:2], obs.landmark_xy
+        want_xy, want_id = [], []
+        for k in np.argsort(np.hypot(*(lms - robot).T), kind="stable"):
+            if len(want_id) == p.max_revisit:
+                break
+            facing = np.arctan2(robot[1] - lms[k, 1], robot[0] - lms[k, 0])
+            for turn in turns:
+                q = lms[k] + p.revisit_distance * np.array([np.cos(facing + turn),
+                                                            np.sin(facing + turn)])
+                if (np.all((q >= p.boundary_band) & (q <= size - p.boundary_band))
+                        and np.hypot(*(lms - q).T).min() >= p.landmark_radius + p.clearance
+                        and np.hypot(*(q - robot)) >= p.min_distance):
+                    want_xy.append(q)
+                    want_id.append(int(obs.landmark_ids[k]))
+                    break
+        got = obs.frontiers.kind == REVISIT
+        np.testing.assert_array_equal(obs.frontiers.owner[got], want_id)
+        np.testing.assert_allclose(obs.frontiers.xy[got], np.reshape(want_xy, (-1, 2)),
+                                   rtol=0, atol=1e-9)
+        checked += int(got.sum())
+    assert checked > 50

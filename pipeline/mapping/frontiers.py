@@ -24,6 +24,8 @@ from pipeline.mapping.virtual_map import VirtualMap
 
 EXPLORATION, REVISIT, RENDEZVOUS = 0, 1, 2
 TYPE_NAMES = ("exploration", "revisit", "rendezvous")
+# the directions a revisiting frontier is tried in around its landmark, from the one facing the robot
+REVISIT_TURNS = np.deg2rad([0, 45, -45, 90, -90, 135, -135, 180])
 
 
 @dataclass(frozen=True)
@@ -69,8 +71,11 @@ def exploration_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmarks: np.nd
     explored = vm.explored().reshape(n, n)
     free = (vm.logodds < 0).reshape(n, n) & explored
     unexplored = ~explored
-    pad = np.pad(unexplored, 1, constant_values=False)
-    touches = pad[:-2, 1:-1] | pad[2:, 1:-1] | pad[1:-1, :-2] | pad[1:-1, 2:]
+    touches = np.zeros_like(unexplored)   # a 4-neighbour is unexplored (none beyond the map)
+    touches[1:] |= unexplored[:-1]
+    touches[:-1] |= unexplored[1:]
+    touches[:, 1:] |= unexplored[:, :-1]
+    touches[:, :-1] |= unexplored[:, 1:]
     idx = np.flatnonzero((free & touches).ravel())
     if len(idx) == 0:
         return np.empty((0, 2)), np.empty(0, int)
@@ -102,21 +107,15 @@ def revisit_frontiers(landmark_ids: np.ndarray, landmarks: np.ndarray, size: flo
     if len(landmark_ids) == 0 or p.max_revisit == 0:
         return np.empty((0, 2)), np.empty(0, int)
     near = np.argsort(norms(landmarks - robot_xy), kind="stable")
-    out_xy, out_id = [], []
-    for k in near:
-        if len(out_xy) == p.max_revisit:
-            break
-        lm = landmarks[k]
-        base = np.arctan2(*(robot_xy - lm)[::-1])
-        angles = base + np.deg2rad([0, 45, -45, 90, -90, 135, -135, 180])
-        cand = lm + p.revisit_distance * np.column_stack([np.cos(angles), np.sin(angles)])
-        ok = _valid(cand, size, landmarks, robot_xy, p)
-        if ok.any():
-            out_xy.append(cand[np.argmax(ok)])
-            out_id.append(int(landmark_ids[k]))
-    if not out_xy:
+    lm = landmarks[near]                                                    # (L, 2)
+    away = robot_xy - lm
+    angles = np.arctan2(away[:, 1], away[:, 0])[:, None] + REVISIT_TURNS[None]  # (L, 8)
+    cand = lm[:, None] + p.revisit_distance * np.stack([np.cos(angles), np.sin(angles)], -1)
+    ok = _valid(cand.reshape(-1, 2), size, landmarks, robot_xy, p).reshape(len(lm), -1)
+    some = np.flatnonzero(ok.any(axis=1))[:p.max_revisit]   # the nearest landmarks with one
+    if len(some) == 0:
         return np.empty((0, 2)), np.empty(0, int)
-    return np.array(out_xy), np.array(out_id)
+    return cand[some, np.argmax(ok[some], axis=1)], np.asarray(landmark_ids)[near[some]].astype(int)
 
 
 def rendezvous_frontiers(goals: dict[int, np.ndarray], size: float, landmarks: np.ndarray,

@@ -332,6 +332,9 @@ class TeamKnowledge:
             if len(rows) > 1:
                 near = np.where(np.abs(rows[near - 1] - pidx[ok]) <= np.abs(rows[near] - pidx[ok]),
                                 near - 1, near)
-            pairs = np.unique(np.column_stack([near, row_lm[lid[ok]]]), axis=0)
-            pl.append(np.column_stack([np.full(len(pairs), t_i), pairs]))
+            # the distinct (row, landmark) pairs in lexicographic order, as np.unique(axis=0)
+            # gives them, from one integer key per pair
+            width = len(lm_ids)
+            key = np.unique(near * width + row_lm[lid[ok]])
+            pl.append(np.column_stack([np.full(len(key), t_i), key // width, key % width]))
         return np.concatenate(pl) if pl else np.empty((0, 3), int)
