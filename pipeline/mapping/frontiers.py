@@ -24,7 +24,7 @@ from pipeline.mapping.virtual_map import VirtualMap
 
 EXPLORATION, REVISIT, RENDEZVOUS = 0, 1, 2
 TYPE_NAMES = ("exploration", "revisit", "rendezvous")
-# the directions a revisiting frontier is tried in around its landmark, from the one facing the robot
+# the directions a revisiting frontier is tried in around its landmark, the robot-facing one first
 REVISIT_TURNS = np.deg2rad([0, 45, -45, 90, -90, 135, -135, 180])
 
 
