@@ -6,6 +6,7 @@ from collections import Counter
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from pipeline.agents.baselines import CostUtility, NearestFrontier
 from pipeline.agents.em import EMPlanner, NearestEM, propagate_straight
@@ -144,6 +145,42 @@ def test_the_cautious_policy_gets_its_advantage_from_the_config():
                  reward_params(cfg), net)
     assert tasks and {t.params for t in tasks} == {(("advantage", 0.25),)}
     assert make_policy(tasks[0]).advantage == 0.25
+
+
+def test_episodes_leave_nothing_alive_and_share_only_the_read_only_network():
+    """An evaluation worker runs hundreds of episodes in one process: after each, no simulator,
+    SLAM or virtual map of it is left alive (nothing but the garbage collector needed); each
+    policy's network is built once per process and shared, and an episode run again with the
+    shared network gives the same row."""
+    import gc
+    from pipeline.evaluation import evaluation_network
+    from pipeline.mapping.slam import TeamSlam
+    from pipeline.mapping.virtual_map import VirtualMap
+    cfg = load_config("smoke", ["evaluate.methods=[learned,nearest]", "evaluate.sweeps=[]",
+                                "evaluate.map_sets=[]", "evaluate.seeds=1"])
+    net = net_params(cfg)
+    torch.manual_seed(0)
+    weights = {s: weights_bytes(QNetwork(net)) for s in cfg.train.seeds}
+    tasks = grid(cfg, {"main": generate_maps(cfg.maps)}, weights, reward_params(cfg), net)
+    learned = [t for t in tasks if t.method == "learned"][:2]
+    evaluation_network.cache_clear()
+
+    def alive():
+        gc.collect()
+        return sum(type(o) in (TeamEnv, TeamSlam, VirtualMap) for o in gc.get_objects())
+
+    assert alive() == 0
+    rows = []
+    for task in [*learned, learned[0], next(t for t in tasks if t.method == "nearest")]:
+        row, recs = run_task(task)
+        assert not row["failed"] and recs, row["why"]
+        rows.append({k: v for k, v in row.items() if k != "decision_ms"})
+        del recs
+        assert alive() == 0, "an episode's simulator outlived it"
+    assert rows[2] == rows[0]
+    info = evaluation_network.cache_info()
+    assert info.currsize == len({t.weights for t in learned}) and info.hits >= 1
+    assert evaluation_network(net, learned[0].weights) is make_policy(learned[0]).q
 
 
 def test_paired_methods_see_the_same_start_and_noise(tasks):
