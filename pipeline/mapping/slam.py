@@ -117,7 +117,8 @@ class TeamSlam:
         self.noise = NoiseModels(noise, params)
         self._params = params
         self.isam = gtsam.ISAM2(isam2_params(params))
-        self._factors = gtsam.NonlinearFactorGraph()  # every factor so far (for a restart)
+        # every factor so far, for a restart: not read back from an iSAM2 whose update raised
+        self._factors = gtsam.NonlinearFactorGraph()
         self.n_poses = [0] * n_robots          # poses of each robot in the graph
         self.landmarks: dict[int, int] = {}    # landmark id -> robot that first observed it
         self.current = np.zeros((n_robots, 3))  # estimate of each robot's newest pose
