@@ -16,8 +16,7 @@ from pathlib import Path
 from pipeline.config import ConfigError, available_configs, load_config
 
 COMMANDS = ("maps", "train", "select", "evaluate", "tables", "figures", "all", "status", "diff",
-            "bench", "ship", "ablation", "headroom", "choices",
-            "imitate")
+            "bench", "ship", "ablation", "headroom", "choices", "imitate")
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -321,20 +321,15 @@ def test_indeterminate_update_restarts_from_every_factor():
     key = pose_key(0, slam.n_poses[0] - 1)
     joint = gtsam.Marginals(factors, slam.isam.getLinearizationPoint())
     np.testing.assert_allclose(slam.current_cov[0], joint.marginalCovariance(key), rtol=1e-6)
-    _feed(slam, updates[40:])
+    _feed(slam, updates[40:-1])
+    before = np.trace(slam.current_cov[0])
+    _feed(slam, updates[-1:])
     _feed(twin, updates[40:])
     assert slam.restarts == 1
     np.testing.assert_allclose(slam.current, twin.current, atol=1e-4)
     np.testing.assert_allclose(slam.current_cov, twin.current_cov, rtol=1e-3, atol=1e-9)
     # the loop closes on the restarted SLAM too
-    assert np.trace(slam.current_cov[0]) < 0.5 * np.trace(
-        _chain_covariance_before_closing(updates))
-
-
-def _chain_covariance_before_closing(updates):
-    s = _chain()
-    _feed(s, updates[:-1])
-    return s.current_cov[0]
+    assert np.trace(slam.current_cov[0]) < 0.5 * before
 
 
 def test_indeterminate_update_that_a_fresh_isam2_cannot_solve_fails(monkeypatch):

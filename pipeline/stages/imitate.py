@@ -34,6 +34,7 @@ from pipeline.stages import maps as maps_stage
 from pipeline.stages.choices import jobs
 from pipeline.stages.tables import markdown
 
+
 def run_config(cfg: Config, manifest: dict, key: str) -> Config:
     """The config the headroom run `key` was made with: the running config with its headroom
     section and base seed. A run whose simulator, reward or tables differ from the running
