@@ -7,9 +7,12 @@ stage's config leaves upstream keys untouched.
 
 A stage run writes into `<root>/<area>/<stage>/.tmp-<key>-<pid>-<nonce>/` and renames that folder to
 `<key>/` only once `manifest.json` is in it, so an interrupted run never leaves a folder that looks
-finished. If two runs race on one key, the first rename wins and the loser discards its copy. A
-`<key>/` folder without a manifest (left by hand or by an older version) is removed before the
-stage runs again.
+finished. Runs on one machine take a lock per key (`.lock-<key>`, `flock`): a second run of a
+stage whose key another run is computing waits for it and is then served the finished folder,
+so an hour of training is not done twice and two trainings never share one `.work-<key>/`
+checkpoint folder. Runs that still race (another machine on a shared disk) are safe: the first
+rename wins and the loser discards its copy. A `<key>/` folder without a manifest (left by hand
+or by an older version) is removed before the stage runs again.
 
 The manifest holds the SHA-256 of every file of the artifact (as DVC does). Before an artifact is
 served from the cache or read by a later stage, its files are checked against it, once per run
@@ -18,6 +21,7 @@ and artifact: a file edited, cut short or missing stops the run with one line na
 recorded are served unverified.
 """
 
+import contextlib
 import hashlib
 import json
 import os
@@ -28,7 +32,12 @@ import time
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: runs race, which the renames make safe
+    fcntl = None
 
 from pipeline.config import Config, section
 
@@ -247,9 +256,10 @@ class Pipeline:
         tmp = dst.parent / f".tmp-{cfg.name}-{os.getpid()}-{secrets.token_hex(4)}"
         shutil.copytree(src, tmp)
         old = dst.parent / f".old-{cfg.name}-{os.getpid()}-{secrets.token_hex(4)}"
-        if dst.exists():
-            os.rename(dst, old)
-        os.rename(tmp, dst)
+        with _locked(dst.parent / f".lock-{cfg.name}", lambda pid: None):
+            if dst.exists():
+                os.rename(dst, old)
+            os.rename(tmp, dst)
         shutil.rmtree(old, ignore_errors=True)
         log(f"{name}: published to {self._shown(dst)}")
         return dst
@@ -260,8 +270,21 @@ class Pipeline:
             self.verify(final)
             log(f"{name}: cached, {self._shown(final)}")
             return final
-        st = self.stages[name]
         final.parent.mkdir(parents=True, exist_ok=True)
+
+        def waiting(pid: str) -> None:
+            log(f"{name}: waiting for another run (pid {pid or '?'}) computing "
+                f"{self._shown(final)}")
+
+        with _locked(final.parent / f".lock-{final.name}", waiting):
+            if (final / "manifest.json").is_file():  # the run waited for finished it
+                self.verify(final)
+                log(f"{name}: cached, {self._shown(final)}")
+                return final
+            return self._run_one(name, cfg, final, log)
+
+    def _run_one(self, name: str, cfg: Config, final: Path, log) -> Path:
+        st = self.stages[name]
         _remove_stale_tmp(final.parent)
         if final.exists():  # no manifest: never finished, so nothing in it can be trusted
             log(f"{name}: removing {self._shown(final)}, which has no manifest")
@@ -340,6 +363,45 @@ def file_hashes(folder: Path) -> dict[str, str]:
                     h.update(chunk)
             out[p.relative_to(folder).as_posix()] = h.hexdigest()
     return out
+
+
+@contextlib.contextmanager
+def _locked(path: Path, waiting: Callable[[str], None]) -> Iterator[None]:
+    """Hold an exclusive `flock` on the file `path`, removed again when we are done. If another
+    process holds it, `waiting` is called with the pid that process wrote into it and we block.
+    A lock taken on a file its holder has just removed is no lock (a newcomer would create and
+    lock a new one), so it is taken again until the file we locked is the one at `path`. The
+    kernel drops a lock when its holder dies: a killed run never blocks the next one."""
+    if fcntl is None:  # pragma: no cover
+        yield
+        return
+    told = False
+    while True:
+        f = open(path, "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if not told:
+                f.seek(0)
+                waiting(f.read().strip())
+                told = True
+            fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            same = os.stat(path).st_ino == os.fstat(f.fileno()).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        f.close()
+    try:
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        yield
+    finally:
+        path.unlink(missing_ok=True)
+        f.close()   # closing drops the lock
 
 
 def _remove_stale_tmp(parent: Path) -> None:

@@ -156,7 +156,9 @@ def test_killed_process_leaves_nothing_finished(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     parent = tmp_path / "data" / "s"
-    assert [p.name for p in parent.iterdir() if not p.name.startswith(".tmp-")] == []
+    # the killed run's temporary folder and its lock file (a lock no process holds) stay
+    assert [p.name for p in parent.iterdir()
+            if not p.name.startswith((".tmp-", ".lock-"))] == []
     done = subprocess.run([sys.executable, "-c", script, "0"], env=env, capture_output=True,
                           text=True)
     assert done.returncode == 0, done.stderr
@@ -169,7 +171,10 @@ def test_racing_runs_on_one_key_do_not_corrupt(tmp_path, code_root):
     p = _pipe(tmp_path, code_root)
     cfg = load_config("smoke")
 
+    runs = []
+
     def slowish(cfg, inputs, out):
+        runs.append(1)
         time.sleep(0.2)
         (out / "up.txt").write_text("up")
 
@@ -189,8 +194,41 @@ def test_racing_runs_on_one_key_do_not_corrupt(tmp_path, code_root):
         t.join()
     assert errors == []
     parent = tmp_path / "data" / "up"
-    assert [q.name for q in parent.iterdir()] == [p.key("up", cfg)]
+    assert [q.name for q in parent.iterdir()] == [p.key("up", cfg)]   # no lock file left
     assert (p.folder("up", cfg) / "up.txt").read_text() == "up"
+    assert len(runs) == 1, "the runs that found the key being computed waited for it"
+
+
+def test_a_run_waits_for_another_process_computing_its_key(tmp_path):
+    script = textwrap.dedent(f"""
+        import sys, time
+        from pathlib import Path
+        from pipeline.cache import Pipeline, Stage
+        from pipeline.config import load_config
+        def slow(cfg, inputs, out):
+            print("computing", flush=True)
+            time.sleep(float(sys.argv[1]))
+            (out / "by").write_text(sys.argv[2])
+        p = Pipeline({{"s": Stage("s", "data", ("maps",), (), ("cache.py",), slow)}},
+                     root=Path({str(tmp_path)!r}))
+        print((p.ensure("s", load_config("smoke"), log=lambda s: print(s, flush=True))
+               / "by").read_text(), flush=True)
+    """)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    first = subprocess.Popen([sys.executable, "-c", script, "3", "first"], stdout=subprocess.PIPE,
+                             env=env, text=True)
+    assert first.stdout.readline().strip() == "computing"
+    second = subprocess.run([sys.executable, "-c", script, "0", "second"], env=env,
+                            capture_output=True, text=True, timeout=60)
+    out_first, _ = first.communicate(timeout=60)
+    assert first.returncode == 0 and second.returncode == 0, second.stderr
+    lines = second.stdout.splitlines()
+    assert lines[0].startswith(f"s: waiting for another run (pid {first.pid}) computing")
+    assert lines[1].startswith("s: cached")
+    assert lines[-1] == "first"            # served the first run's artifact, never computed
+    assert "computing" not in lines
+    parent = tmp_path / "data" / "s"
+    assert len([q for q in parent.iterdir()]) == 1
 
 
 # which stages' keys each override moves (the smoke config's grid has a learned method)
