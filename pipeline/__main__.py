@@ -34,6 +34,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="imitate: a finished headroom run whose decisions to pool (repeatable)")
     ap.add_argument("--check", action="store_true",
                     help="diff: exit 1 when a metric moved beyond tolerance")
+    ap.add_argument("--no-publish", action="store_true",
+                    help="leave results/NAME/, paper_figs/NAME/ and docs/figures/ as they are "
+                         "(a screen with overrides; the stage folders hold every file)")
     return ap
 
 
@@ -123,7 +126,7 @@ def _run(args, cfg, pipe) -> int:
         return bench.main(cfg)
     if args.command == "ablation":
         from pipeline.stages import ablation
-        return ablation.main(cfg, pipe, args.against, args.overrides)
+        return ablation.main(cfg, pipe, args.against, args.overrides, not args.no_publish)
     if args.command == "imitate":
         from pipeline.stages import imitate
         return imitate.main(cfg, pipe, args.headroom)
@@ -138,14 +141,17 @@ def _run(args, cfg, pipe) -> int:
     for t in targets:
         if t in PER_SEED:   # one run per training seed
             for s in cfg.train.seeds:
-                pipe.ensure(t, with_seed(cfg, s))
+                pipe.ensure(t, with_seed(cfg, s), publish=not args.no_publish)
         else:
-            folder = pipe.ensure(t, cfg)
+            folder = pipe.ensure(t, cfg, publish=not args.no_publish)
+            if args.no_publish and pipe.stages[t].publish:
+                print(f"{t}: not published; the files are in {folder.relative_to(pipe.root)}/")
             if t in ("headroom", "choices"):
                 print((folder / "table.md").read_text(), end="")
                 print(f"{t}: rows in {folder.relative_to(pipe.root)}/"
                       f"{'rows' if t == 'headroom' else 'choices'}.csv", file=sys.stderr)
-    if cfg.figures.docs and "figures" in {n for t in targets for n in pipe.upstream(t, cfg)}:
+    if (cfg.figures.docs and not args.no_publish
+            and "figures" in {n for t in targets for n in pipe.upstream(t, cfg)}):
         docs = pipe.root / "docs" / "figures"
         docs.mkdir(parents=True, exist_ok=True)
         for png in sorted((pipe.root / "paper_figs" / cfg.name).glob("*.png")):

@@ -227,14 +227,15 @@ class Pipeline:
         return order
 
     # -- running ---------------------------------------------------------------------------------
-    def ensure(self, name: str, cfg: Config, log=print) -> Path:
+    def ensure(self, name: str, cfg: Config, log=print, publish: bool = True) -> Path:
         """Run `name` and what it needs, each only if not cached; the artifact folder of `name`
         (the one written or served, under the key computed when its run began, even if a
-        source file was edited while it ran)."""
+        source file was edited while it ran). `publish=False` leaves the human-facing copies
+        (`<publish>/<config name>/`) as they are."""
         done = {}
         for n in self.upstream(name, cfg):
             for stage, vcfg in self._variants(n, cfg).values():
-                self.ensure(stage, vcfg, log)
+                self.ensure(stage, vcfg, log, publish)
             done[n] = self._ensure_one(n, cfg, log)
             now = self.folder(n, cfg) if n != name else done[n]
             if now != done[n]:   # the stages after it would look for it under the new key
@@ -242,7 +243,7 @@ class Pipeline:
                     f"{n}: a file its key hashes changed while it ran (key {done[n].name} -> "
                     f"{now.name}); {self._shown(done[n])} holds the run under the old key: undo "
                     f"the edit and rerun to go on from it, or rerun to recompute under the new one")
-            if self.stages[n].publish:
+            if self.stages[n].publish and publish:
                 self.publish(n, cfg, log, src=done[n])
         return done[name]                 # upstream(name) ends with name
 

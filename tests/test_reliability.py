@@ -105,6 +105,23 @@ def test_a_cut_episodes_csv_stops_tables_naming_the_file(smoke_copy):
     assert not pipe.folder("tables", cfg).exists()
 
 
+def test_no_publish_leaves_the_published_tables_as_they_are(smoke_copy):
+    pipe, cfg = smoke_copy
+    published = pipe.root / "results" / cfg.name / "metrics.json"
+    before = published.read_bytes()
+    screen = ("tables", "--config", cfg.name, "tables.bootstrap=101")
+    proc = _cli(pipe.root, *screen, "--no-publish")
+    assert proc.returncode == 0, proc.stderr
+    folder = pipe.folder("tables", load_config(cfg.name, ["tables.bootstrap=101"]))
+    assert f"tables: not published; the files are in {folder.relative_to(pipe.root)}/" \
+        in proc.stdout
+    assert published.read_bytes() == before
+    assert (folder / "metrics.json").read_bytes() != before   # another bootstrap, other bounds
+    proc = _cli(pipe.root, *screen)   # now cached, and published
+    assert proc.returncode == 0, proc.stderr
+    assert published.read_bytes() == (folder / "metrics.json").read_bytes()
+
+
 def test_a_swapped_policy_stops_select_naming_the_file(smoke_copy):
     pipe, cfg = smoke_copy
     train = pipe.folder("train", cfg)

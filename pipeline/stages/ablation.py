@@ -20,8 +20,8 @@ from pipeline.stages import maps as maps_stage
 from pipeline.stages.tables import markdown
 
 
-def episodes_of(cfg: Config, pipe: Pipeline) -> pd.DataFrame:
-    folder = pipe.ensure("tables", cfg, log=lambda s: print(s, file=sys.stderr))
+def episodes_of(cfg: Config, pipe: Pipeline, publish: bool = True) -> pd.DataFrame:
+    folder = pipe.ensure("tables", cfg, log=lambda s: print(s, file=sys.stderr), publish=publish)
     return base_cell(pd.read_csv(folder / "episodes.csv"), cfg.sim.team_size)
 
 
@@ -29,7 +29,8 @@ def communicating_learner(method: str) -> bool:
     return is_learned(method) and method not in NO_COMMUNICATION
 
 
-def main(cfg: Config, pipe: Pipeline, against: list[str], overrides: list[str]) -> int:
+def main(cfg: Config, pipe: Pipeline, against: list[str], overrides: list[str],
+         publish: bool = True) -> int:
     if not against:
         raise ConfigError("ablation: name the configs to compare with, --against NAME ...")
     others = [load_config(name, overrides) for name in against]
@@ -42,10 +43,10 @@ def main(cfg: Config, pipe: Pipeline, against: list[str], overrides: list[str]) 
             if a != b:
                 raise ConfigError(f"ablation: {other.name} differs from {cfg.name} in {what}; "
                                   f"the variants must run on the same episodes")
-    ours = episodes_of(cfg, pipe)
+    ours = episodes_of(cfg, pipe, publish)
     frames, variants = [ours], [m for m in cfg.evaluate.methods if communicating_learner(m)]
     for other in others:
-        theirs = episodes_of(other, pipe)
+        theirs = episodes_of(other, pipe, publish)
         theirs = theirs[theirs["method"].map(communicating_learner)]
         theirs = theirs.assign(method=theirs["method"] + f"[{other.name}]")
         variants += sorted(theirs["method"].unique())
