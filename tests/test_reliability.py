@@ -287,7 +287,10 @@ def test_an_interrupted_evaluation_leaves_no_workers_and_no_folder(tmp_path, sig
         time.sleep(0.2)
     assert not _alive(workers), "workers outlived the run"
     ev = tmp_path / "results" / "evaluate"
-    assert not [p for p in ev.iterdir() if not p.name.startswith(".tmp-")] if ev.exists() \
+    # a killed run leaves its temporary folder (removed by the next run) and, after SIGKILL,
+    # its key's lock file, which no process holds any more
+    left = (".tmp-", ".lock-") if sig == signal.SIGKILL else (".tmp-",)
+    assert not [p for p in ev.iterdir() if not p.name.startswith(left)] if ev.exists() \
         else True
 
 
@@ -319,7 +322,7 @@ def test_status_into_a_closed_pipe_is_quiet(tmp_path):
 def test_an_unwritable_results_folder_is_one_line(tmp_path, monkeypatch, capsys):
     from pipeline import __main__ as cli
 
-    def denied(self, name, cfg, log=print):
+    def denied(self, name, cfg, log=print, publish=True):
         raise PermissionError(13, "Permission denied", str(tmp_path / "results" / "tables"))
 
     monkeypatch.setattr(Pipeline, "ensure", denied)
