@@ -380,17 +380,21 @@ def _locked(path: Path, waiting: Callable[[str], None]) -> Iterator[None]:
     while True:
         f = open(path, "a+")
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            if not told:
-                f.seek(0)
-                waiting(f.read().strip())
-                told = True
-            fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            same = os.stat(path).st_ino == os.fstat(f.fileno()).st_ino
-        except FileNotFoundError:
-            same = False
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                if not told:
+                    f.seek(0)
+                    waiting(f.read().strip())
+                    told = True
+                fcntl.flock(f, fcntl.LOCK_EX)   # Ctrl-C while waiting ends here
+            try:
+                same = os.stat(path).st_ino == os.fstat(f.fileno()).st_ino
+            except FileNotFoundError:
+                same = False
+        except BaseException:
+            f.close()
+            raise
         if same:
             break
         f.close()
