@@ -136,6 +136,76 @@ def test_the_cautious_policy_departs_from_nearest_only_by_more_than_its_advantag
         assert CautiousPolicy(q, 1e9).choose(obs) == nearest
 
 
+def _observations_with_a_loop(paper_world, paper_cfg, n=6):
+    """Observations of a nearest-frontier episode on a paper map where some loop frontier
+    (revisit or rendezvous) is allowed."""
+    env = TeamEnv(paper_world, paper_cfg.sim)
+    ready, _ = env.reset(seed=3)
+    found = []
+    for _ in range(200):
+        goals = {}
+        for r in ready:
+            obs = env.observe(r)
+            if (obs.frontiers.allowed & (obs.graph.frontier_kind != EXPLORATION)).any():
+                found.append(obs)
+            goals[r] = obs.frontiers.xy[NearestFrontier().choose(obs)]
+        if len(found) >= n:
+            break
+        ready, terminated, truncated, _ = env.step(goals)
+        if terminated or truncated:
+            break
+    assert len(found) >= n, "the episode should offer loops"
+    return found
+
+
+def test_the_loops_policy_takes_nearest_frontiers_goal_or_a_loop(paper_world, paper_cfg):
+    import torch
+    from pipeline.agents.gcn_dqn import prepare
+    from pipeline.agents.training import LoopsPolicy
+    p = net_params(load_config("paper"))
+    torch.manual_seed(0)
+    qs = [QNetwork(p).eval() for _ in range(3)]
+    seen_other, led = False, 0
+    for obs in _observations_with_a_loop(paper_world, paper_cfg):
+        kind, allowed = obs.graph.frontier_kind, obs.frontiers.allowed
+        nearest = NearestFrontier().choose(obs)
+        for q in qs:
+            greedy, pick = GreedyPolicy(q).choose(obs), LoopsPolicy(q).choose(obs)
+            assert allowed[pick] and (pick == nearest or kind[pick] != EXPLORATION)
+            if greedy == nearest or kind[greedy] != EXPLORATION:
+                assert pick == greedy       # the greedy choice, where it is allowed one
+            else:
+                seen_other = True
+        # a network that prefers another exploration frontier gets nearest's choice, or a loop
+        # it values above nearest's
+        g = prepare(obs.graph, p)
+        rows = torch.nonzero(g.frontier_mask).flatten()
+        loop = int(np.flatnonzero(allowed & (kind != EXPLORATION))[0])
+        others = np.flatnonzero(allowed & (kind == EXPLORATION) & (np.arange(len(kind)) != nearest))
+
+        def net(values):
+            class Fixed(torch.nn.Module):
+                def __init__(self):
+                    super().__init__()
+                    self.p = p
+
+                def forward(self, graph):
+                    out = torch.zeros(graph.num_nodes)
+                    for k, v in values.items():
+                        out[rows[k]] = v
+                    return out
+            return Fixed()
+
+        if len(others):
+            far = int(others[0])
+            assert LoopsPolicy(net({far: 0.5, nearest: 0.1, loop: -0.1})).choose(obs) == nearest
+            assert GreedyPolicy(net({far: 0.5, nearest: 0.1, loop: -0.1})).choose(obs) == far
+            assert LoopsPolicy(net({far: 0.5, nearest: 0.1, loop: 0.25})).choose(obs) == loop
+            led += 1
+    assert seen_other, "some random network should prefer another exploration frontier"
+    assert led, "some observation should offer another exploration frontier too"
+
+
 def test_the_cautious_policy_gets_its_advantage_from_the_config():
     cfg = load_config("smoke", ["evaluate.methods=[learned_cautious]", "evaluate.sweeps=[]",
                                 "planners.learned_cautious.advantage=0.25"])

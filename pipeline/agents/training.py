@@ -34,6 +34,7 @@ from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, Prioritiz
                                      QNetwork, ReplayBuffer, Transition, epsilon_greedy,
                                      greedy_actions, masked_frontier_q, prepare)
 from pipeline.config import Config, params_from
+from pipeline.mapping.frontiers import EXPLORATION
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
 from pipeline.sim.rollout import run_episode
@@ -150,6 +151,24 @@ class CautiousPolicy(GreedyPolicy):
         qf, _ = masked_frontier_q(q, g)
         n = NearestFrontier().from_graph(obs.graph)
         return int(a[0]) if float(best[0] - qf[n]) > self.advantage else n
+
+
+class LoopsPolicy(GreedyPolicy):
+    """The learned policy choosing between nearest frontier's goal and the loops: its greedy
+    frontier among nearest frontier's choice and every allowed revisiting and rendezvous
+    frontier. It never departs to another exploration frontier, which the lookahead found worth
+    nothing against nearest's choice (docs/training.md, "How much better than nearest frontier
+    can a team choose?"); the network decides only whether and where to close a loop."""
+    name = "learned_loops"
+
+    @torch.no_grad()
+    def choose(self, obs) -> int:
+        g = prepare(obs.graph, self.p)
+        qf, _ = masked_frontier_q(self.vertex_q(g), g)
+        n = NearestFrontier().from_graph(obs.graph)
+        keep = torch.as_tensor(obs.graph.frontier_kind != EXPLORATION)
+        keep[n] = True
+        return int(torch.argmax(torch.where(keep, qf, torch.full_like(qf, -torch.inf))))
 
 
 class EpsilonGreedy:
