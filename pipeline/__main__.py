@@ -108,6 +108,7 @@ def _run(args, cfg, pipe) -> int:
     from pipeline.config import with_seed
     from pipeline.stages import STAGES
 
+    publish = not args.no_publish   # the human-facing copies: results/NAME/, paper_figs/NAME/
     if args.command == "status":
         print(f"config {cfg.name}")
         seen = set()
@@ -126,7 +127,7 @@ def _run(args, cfg, pipe) -> int:
         return bench.main(cfg)
     if args.command == "ablation":
         from pipeline.stages import ablation
-        return ablation.main(cfg, pipe, args.against, args.overrides, not args.no_publish)
+        return ablation.main(cfg, pipe, args.against, args.overrides, publish)
     if args.command == "imitate":
         from pipeline.stages import imitate
         return imitate.main(cfg, pipe, args.headroom)
@@ -141,17 +142,17 @@ def _run(args, cfg, pipe) -> int:
     for t in targets:
         if t in PER_SEED:   # one run per training seed
             for s in cfg.train.seeds:
-                pipe.ensure(t, with_seed(cfg, s), publish=not args.no_publish)
+                pipe.ensure(t, with_seed(cfg, s), publish=publish)
         else:
-            folder = pipe.ensure(t, cfg, publish=not args.no_publish)
-            if args.no_publish and pipe.stages[t].publish:
+            folder = pipe.ensure(t, cfg, publish=publish)
+            if not publish and pipe.stages[t].publish:
                 print(f"{t}: not published; the files are in {folder.relative_to(pipe.root)}/")
             if t in ("headroom", "choices"):
                 print((folder / "table.md").read_text(), end="")
                 print(f"{t}: rows in {folder.relative_to(pipe.root)}/"
                       f"{'rows' if t == 'headroom' else 'choices'}.csv", file=sys.stderr)
-    if (cfg.figures.docs and not args.no_publish
-            and "figures" in {n for t in targets for n in pipe.upstream(t, cfg)}):
+    ran = {n for t in targets for n in pipe.upstream(t, cfg)}
+    if cfg.figures.docs and publish and "figures" in ran:
         docs = pipe.root / "docs" / "figures"
         docs.mkdir(parents=True, exist_ok=True)
         for png in sorted((pipe.root / "paper_figs" / cfg.name).glob("*.png")):

@@ -267,9 +267,7 @@ class Pipeline:
 
     def _ensure_one(self, name: str, cfg: Config, log) -> Path:
         final = self.folder(name, cfg)
-        if (final / "manifest.json").is_file():
-            self.verify(final)
-            log(f"{name}: cached, {self._shown(final)}")
+        if self._serve_cached(name, final, log):
             return final
         final.parent.mkdir(parents=True, exist_ok=True)
 
@@ -278,11 +276,17 @@ class Pipeline:
                 f"{self._shown(final)}")
 
         with _locked(final.parent / f".lock-{final.name}", waiting):
-            if (final / "manifest.json").is_file():  # the run waited for finished it
-                self.verify(final)
-                log(f"{name}: cached, {self._shown(final)}")
+            if self._serve_cached(name, final, log):   # the run waited for finished it
                 return final
             return self._run_one(name, cfg, final, log)
+
+    def _serve_cached(self, name: str, final: Path, log) -> bool:
+        """Whether `final` is a finished artifact (checked against its manifest, then served)."""
+        if not (final / "manifest.json").is_file():
+            return False
+        self.verify(final)
+        log(f"{name}: cached, {self._shown(final)}")
+        return True
 
     def _run_one(self, name: str, cfg: Config, final: Path, log) -> Path:
         st = self.stages[name]

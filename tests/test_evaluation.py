@@ -102,6 +102,25 @@ def test_the_ensemble_takes_the_argmax_of_the_mean_q(env):
         EnsemblePolicy([])
 
 
+def _fixed_q(p, g, values: dict):
+    """A stand-in Q-network of NetParams `p`: Q 0 at every vertex but the frontiers of prepared
+    graph `g` given in `values` ({frontier index: Q})."""
+    rows = torch.nonzero(g.frontier_mask).flatten()
+
+    class Fixed(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.p = p
+
+        def forward(self, graph):
+            q = torch.zeros(graph.num_nodes)
+            for k, v in values.items():
+                q[rows[k]] = v
+            return q
+
+    return Fixed()
+
+
 def test_the_cautious_policy_departs_from_nearest_only_by_more_than_its_advantage(env):
     import torch
     from pipeline.agents.gcn_dqn import prepare
@@ -112,21 +131,10 @@ def test_the_cautious_policy_departs_from_nearest_only_by_more_than_its_advantag
     allowed = np.flatnonzero(g.action_mask.numpy())
     nearest = NearestFrontier().choose(obs)
     other = int(next(k for k in allowed if k != nearest))
-    rows = torch.nonzero(g.frontier_mask).flatten()
-
-    class Lead(torch.nn.Module):   # Q 0 everywhere, but `other` frontier leads by 0.25
-        def __init__(self):
-            super().__init__()
-            self.p = p
-
-        def forward(self, graph):
-            q = torch.zeros(graph.num_nodes)
-            q[rows[other]] = 0.25
-            return q
-
-    assert CautiousPolicy(Lead(), 0.125).choose(obs) == other
-    assert CautiousPolicy(Lead(), 0.25).choose(obs) == nearest   # by more than, not as much as
-    assert CautiousPolicy(Lead(), 0.5).choose(obs) == nearest
+    lead = _fixed_q(p, g, {other: 0.25})   # Q 0 everywhere, but `other` frontier leads by 0.25
+    assert CautiousPolicy(lead, 0.125).choose(obs) == other
+    assert CautiousPolicy(lead, 0.25).choose(obs) == nearest   # by more than, not as much as
+    assert CautiousPolicy(lead, 0.5).choose(obs) == nearest
     # random networks: 0 is the greedy policy, a large advantage is nearest frontier
     torch.manual_seed(0)
     qs = [QNetwork(p).eval() for _ in range(3)]
@@ -159,7 +167,6 @@ def _observations_with_a_loop(paper_world, paper_cfg, n=6):
 
 
 def test_the_loops_policy_takes_nearest_frontiers_goal_or_a_loop(paper_world, paper_cfg):
-    import torch
     from pipeline.agents.gcn_dqn import prepare
     from pipeline.agents.training import LoopsPolicy
     p = net_params(load_config("paper"))
@@ -179,22 +186,11 @@ def test_the_loops_policy_takes_nearest_frontiers_goal_or_a_loop(paper_world, pa
         # a network that prefers another exploration frontier gets nearest's choice, or a loop
         # it values above nearest's
         g = prepare(obs.graph, p)
-        rows = torch.nonzero(g.frontier_mask).flatten()
         loop = int(np.flatnonzero(allowed & (kind != EXPLORATION))[0])
         others = np.flatnonzero(allowed & (kind == EXPLORATION) & (np.arange(len(kind)) != nearest))
 
         def net(values):
-            class Fixed(torch.nn.Module):
-                def __init__(self):
-                    super().__init__()
-                    self.p = p
-
-                def forward(self, graph):
-                    out = torch.zeros(graph.num_nodes)
-                    for k, v in values.items():
-                        out[rows[k]] = v
-                    return out
-            return Fixed()
+            return _fixed_q(p, g, values)
 
         if len(others):
             far = int(others[0])
