@@ -277,6 +277,9 @@ class NetConfig:
     # per vertex, log(1 + the known landmarks within the sonar range) and 1 / (1 + d /
     # edge_scale), d the distance to the nearest known landmark (docs/training.md).
     features: str = spec("paper", choices=("paper", "landmarks"))
+    # The graph's action mask ("all"), or "loops": narrowed to nearest frontier's choice and the
+    # allowed revisiting and rendezvous frontiers, in training and evaluation (docs/training.md).
+    actions: str = spec("all", choices=("all", "loops"))
 
 
 @dataclass

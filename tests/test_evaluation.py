@@ -202,6 +202,37 @@ def test_the_loops_policy_takes_nearest_frontiers_goal_or_a_loop(paper_world, pa
     assert led, "some observation should offer another exploration frontier too"
 
 
+def test_a_network_of_loops_acts_and_explores_only_among_nearests_goal_and_the_loops(
+        paper_world, paper_cfg):
+    """`train.net.actions=loops`: the prepared action mask is nearest frontier's choice and the
+    allowed loops (computed here from the observation), the greedy choice is `learned_loops`'s
+    with the same weights, and an exploratory decision draws from that set, all of it."""
+    from pipeline.agents.gcn_dqn import epsilon_greedy, loops_mask, prepare
+    from pipeline.agents.training import LoopsPolicy
+    p_all = net_params(load_config("paper"))
+    p = net_params(load_config("paper", ["train.net.actions=loops"]))
+    assert p.actions == "loops" and p_all.actions == "all"
+    torch.manual_seed(1)
+    q_all = QNetwork(p_all).eval()
+    q = QNetwork(p).eval()
+    q.load_state_dict(q_all.state_dict())
+    rng = np.random.default_rng(0)
+    narrowed = 0
+    for obs in _observations_with_a_loop(paper_world, paper_cfg):
+        kind, allowed = obs.graph.frontier_kind, obs.frontiers.allowed
+        nearest = NearestFrontier().choose(obs)
+        expected = allowed & ((kind != EXPLORATION) | (np.arange(len(kind)) == nearest))
+        assert np.array_equal(loops_mask(obs.graph), expected)
+        g = prepare(obs.graph, p)
+        assert np.array_equal(g.action_mask.numpy(), expected)
+        assert np.array_equal(prepare(obs.graph, p_all).action_mask.numpy(), allowed)
+        assert GreedyPolicy(q).choose(obs) == LoopsPolicy(q_all).choose(obs)
+        drawn = {epsilon_greedy(q, g, 1.0, rng) for _ in range(200)}
+        assert drawn == set(np.flatnonzero(expected).tolist())
+        narrowed += int(expected.sum() < allowed.sum())
+    assert narrowed, "some observation should offer another exploration frontier"
+
+
 def test_the_cautious_policy_gets_its_advantage_from_the_config():
     cfg = load_config("smoke", ["evaluate.methods=[learned_cautious]", "evaluate.sweeps=[]",
                                 "planners.learned_cautious.advantage=0.25"])

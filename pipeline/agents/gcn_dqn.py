@@ -20,7 +20,9 @@ from torch_geometric.nn import GCNConv
 from torch_geometric.nn.conv.gcn_conv import gcn_norm
 from torch_geometric.utils import scatter
 
+from pipeline.agents.baselines import nearest_in_graph
 from pipeline.geometry import norms
+from pipeline.mapping.frontiers import EXPLORATION
 from pipeline.mapping.graph import N_EDGE_TYPES, ExplorationGraph
 
 N_INPUT = 8  # dist, log trace, one-hot type (current, frontier, other), one-hot frontier kind
@@ -83,6 +85,17 @@ class NetParams:
     head: str = "q"     # "q" (one Q per vertex), or "dueling": V(graph) + A(vertex) - mean A
     features: str = "paper"   # "paper" (N_INPUT), or "landmarks": + `landmark_features`
     landmark_radius: float = 7.5   # m, the radius `landmark_features` counts within
+    actions: str = "all"   # "all" (the graph's action mask), or "loops": `loops_mask`
+
+
+def loops_mask(graph: ExplorationGraph) -> np.ndarray:
+    """The graph's action mask narrowed to nearest frontier's choice (`nearest_in_graph`) and
+    every allowed revisiting and rendezvous frontier: a choice of whether and where to close a
+    loop, never of where else to explore. Never empty where the action mask is not."""
+    keep = graph.action_mask & (graph.frontier_kind != EXPLORATION)
+    if graph.action_mask.any():
+        keep[nearest_in_graph(graph)] = True
+    return keep
 
 
 def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
@@ -90,7 +103,9 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
     symmetrically normalised adjacency (distance weights, improved self-loops of weight 2) as a
     sparse CSR matrix, plus the frontier and action masks. It depends on the graph alone, not on
     the weights, so it is computed once per decision and stored as is in the replay buffer; PyG's
-    batching stacks the adjacencies block-diagonally and every GCN layer is one sparse product."""
+    batching stacks the adjacencies block-diagonally and every GCN layer is one sparse product.
+    With `p.actions == "loops"` the action mask is `loops_mask`'s, for acting, exploring, the
+    replay's targets and the margin loss alike."""
     n = graph.num_nodes
     frontier_mask = torch.as_tensor(graph.frontier_mask, dtype=torch.bool)
     x = normalise_features(torch.as_tensor(graph.x, dtype=torch.float32), p.dist_scale,
@@ -112,7 +127,9 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
     # the CSR parts kept beside the matrix: `batch_graphs` concatenates them without accessors
     data = Data(x=x, adj_t=adj_t, crow=adj_t.crow_indices(), col=adj_t.col_indices(),
                 val=adj_t.values(), frontier_mask=frontier_mask,
-                action_mask=torch.as_tensor(graph.action_mask, dtype=torch.bool), num_nodes=n)
+                action_mask=torch.as_tensor(
+                    loops_mask(graph) if p.actions == "loops" else graph.action_mask,
+                    dtype=torch.bool), num_nodes=n)
     if p.conv == "typed":
         kind = torch.cat([torch.as_tensor(graph.edge_type, dtype=torch.int64),
                           torch.full((n,), SELF_LOOP, dtype=torch.int64)])

@@ -32,9 +32,8 @@ from pipeline import methods
 from pipeline.agents.baselines import NearestFrontier, RandomFrontier
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, PrioritizedReplay,
                                      QNetwork, ReplayBuffer, Transition, epsilon_greedy,
-                                     greedy_actions, masked_frontier_q, prepare)
+                                     greedy_actions, loops_mask, masked_frontier_q, prepare)
 from pipeline.config import Config, params_from
-from pipeline.mapping.frontiers import EXPLORATION
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
 from pipeline.sim.rollout import run_episode
@@ -165,9 +164,7 @@ class LoopsPolicy(GreedyPolicy):
     def choose(self, obs) -> int:
         g = prepare(obs.graph, self.p)
         qf, _ = masked_frontier_q(self.vertex_q(g), g)
-        n = NearestFrontier().from_graph(obs.graph)
-        keep = torch.as_tensor(obs.graph.frontier_kind != EXPLORATION)
-        keep[n] = True
+        keep = torch.as_tensor(loops_mask(obs.graph))
         return int(torch.argmax(torch.where(keep, qf, torch.full_like(qf, -torch.inf))))
 
 
