@@ -5,7 +5,9 @@
 # nearest frontier held out of sample, and here the learner is trained for that choice alone.
 # Half of its exploratory decisions are uniform over the narrowed set (mostly loops) instead of
 # all of them nearest's, else a loop is tried only where the greedy choice already takes one.
-# A lever screened for the paper's claim (docs/training.md, "Trained to choose only loops").
+# A lever screened for the paper's claim and not kept: the large-margin loss on nearest's choice
+# teaches it nearest frontier's choice, 3 loops in 10 000 decisions (docs/training.md, "Trained to
+# choose only loops").
 base: paper_learned
 train:
   net:
