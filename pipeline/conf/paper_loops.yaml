@@ -6,8 +6,9 @@
 # Half of its exploratory decisions are uniform over the narrowed set (mostly loops) instead of
 # all of them nearest's, else a loop is tried only where the greedy choice already takes one.
 # A lever screened for the paper's claim and not kept: the large-margin loss on nearest's choice
-# teaches it nearest frontier's choice, 3 loops in 10 000 decisions (docs/training.md, "Trained to
-# choose only loops").
+# teaches it nearest frontier's choice, 3 loops in 10 000 decisions; at a fifth of the weight
+# (train.dqn.margin_weight=0.02) one seed in three loops and loses an eighth of its successes, two
+# learn nearest's (docs/training.md, "Trained to choose only loops").
 base: paper_learned
 train:
   net:
