@@ -455,6 +455,14 @@ class LearnedCautiousConfig:
 
 
 @dataclass
+class LearnedLoopsConfig:
+    # Ours: `learned_loops` takes its best loop only where that loop's Q-value leads nearest
+    # frontier's choice's by more than this (the network's units, as learned_cautious's); below 0
+    # it loops more. 0 is its plain greedy choice among nearest's goal and the loops.
+    advantage: float = spec(0.0, ge=-1.0, le=1.0)
+
+
+@dataclass
 class PlannersConfig:
     cost_utility: CostUtilityConfig = field(default_factory=CostUtilityConfig)
     nearest_revisit: NearestRevisitConfig = field(default_factory=NearestRevisitConfig)
@@ -462,6 +470,7 @@ class PlannersConfig:
     em: EMConfig = field(default_factory=EMConfig)
     nearest_em: NearestEMConfig = field(default_factory=NearestEMConfig)
     learned_cautious: LearnedCautiousConfig = field(default_factory=LearnedCautiousConfig)
+    learned_loops: LearnedLoopsConfig = field(default_factory=LearnedLoopsConfig)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ POLICIES = {
     "learned_nocomm": ("pipeline.agents.training:GreedyPolicy", None),
     "learned_ensemble": ("pipeline.agents.training:EnsemblePolicy", None),
     "learned_cautious": ("pipeline.agents.training:CautiousPolicy", "learned_cautious"),
-    "learned_loops": ("pipeline.agents.training:LoopsPolicy", None),
+    "learned_loops": ("pipeline.agents.training:LoopsPolicy", "learned_loops"),
     "nearest": ("pipeline.agents.baselines:NearestFrontier", None),
     "random": ("pipeline.agents.baselines:RandomFrontier", None),
     "nearest_revisit": ("pipeline.agents.baselines:NearestRevisit", "nearest_revisit"),

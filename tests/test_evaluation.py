@@ -202,6 +202,43 @@ def test_the_loops_policy_takes_nearest_frontiers_goal_or_a_loop(paper_world, pa
     assert led, "some observation should offer another exploration frontier too"
 
 
+def test_the_loops_policy_takes_its_best_loop_only_by_more_than_its_advantage(paper_world,
+                                                                              paper_cfg):
+    """planners.learned_loops.advantage: the best loop (by Q) where it leads nearest's choice by
+    more than the advantage (negative: trailing by less than its size), nearest's otherwise; a
+    network's other exploration frontiers never count; 0 is the plain LoopsPolicy."""
+    from pipeline.agents.gcn_dqn import prepare
+    from pipeline.agents.training import LoopsPolicy
+    p = net_params(load_config("paper"))
+    torch.manual_seed(1)
+    qs = [QNetwork(p).eval() for _ in range(3)]
+    for obs in _observations_with_a_loop(paper_world, paper_cfg, n=3):
+        kind, allowed = obs.graph.frontier_kind, obs.frontiers.allowed
+        nearest = NearestFrontier().choose(obs)
+        loops = np.flatnonzero(allowed & (kind != EXPLORATION))
+        loops = loops[loops != nearest]
+        g = prepare(obs.graph, p)
+        others = np.flatnonzero(allowed & (kind == EXPLORATION) & (np.arange(len(kind)) != nearest))
+        values = {nearest: 0.2, int(loops[0]): 0.1}
+        if len(loops) > 1:
+            values[int(loops[1])] = 0.15                 # the best loop trails nearest by 0.05
+        best = int(loops[1]) if len(loops) > 1 else int(loops[0])
+        if len(others):
+            values[int(others[0])] = 1.0                 # never a choice of learned_loops
+        net = _fixed_q(p, g, values)
+        gap = 0.05 if len(loops) > 1 else 0.1
+        assert LoopsPolicy(net, 0.0).choose(obs) == nearest
+        assert LoopsPolicy(net, -gap - 0.01).choose(obs) == best
+        assert LoopsPolicy(net, -gap + 0.01).choose(obs) == nearest
+        assert LoopsPolicy(net, 0.5).choose(obs) == nearest
+        lead = _fixed_q(p, g, {nearest: 0.0, best: 0.25})
+        assert LoopsPolicy(lead, 0.125).choose(obs) == best
+        assert LoopsPolicy(lead, 0.25).choose(obs) == nearest   # by more than, not as much as
+        for q in qs:
+            assert LoopsPolicy(q, 1e-9 - 1.0).choose(obs) in set(loops.tolist()) | {nearest}
+            assert LoopsPolicy(q, 1.0).choose(obs) in set(loops.tolist()) | {nearest}
+
+
 def test_a_network_of_loops_acts_and_explores_only_among_nearests_goal_and_the_loops(
         paper_world, paper_cfg):
     """`train.net.actions=loops`: the prepared action mask is nearest frontier's choice and the

@@ -29,7 +29,7 @@ import torch
 from scipy.stats import bootstrap
 
 from pipeline import methods
-from pipeline.agents.baselines import NearestFrontier, RandomFrontier
+from pipeline.agents.baselines import NearestFrontier, RandomFrontier, nearest_in_graph
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, PrioritizedReplay,
                                      QNetwork, ReplayBuffer, Transition, epsilon_greedy,
                                      greedy_actions, loops_mask, masked_frontier_q, prepare)
@@ -157,15 +157,30 @@ class LoopsPolicy(GreedyPolicy):
     frontier among nearest frontier's choice and every allowed revisiting and rendezvous
     frontier. It never departs to another exploration frontier, which the lookahead found worth
     nothing against nearest's choice (docs/training.md, "How much better than nearest frontier
-    can a team choose?"); the network decides only whether and where to close a loop."""
+    can a team choose?"); the network decides only whether and where to close a loop.
+
+    With `advantage` (the network's units, as `CautiousPolicy`'s) the best loop is taken only
+    where its Q exceeds nearest's choice's by more than it: above 0 the team loops less, below 0
+    more, with the network still ranking the loops. 0 is the plain greedy choice above."""
     name = "learned_loops"
+
+    def __init__(self, q: torch.nn.Module, advantage: float = 0.0):
+        super().__init__(q)
+        self.advantage = advantage
 
     @torch.no_grad()
     def choose(self, obs) -> int:
         g = prepare(obs.graph, self.p)
         qf, _ = masked_frontier_q(self.vertex_q(g), g)
         keep = torch.as_tensor(loops_mask(obs.graph))
-        return int(torch.argmax(torch.where(keep, qf, torch.full_like(qf, -torch.inf))))
+        if self.advantage == 0.0:
+            return int(torch.argmax(torch.where(keep, qf, torch.full_like(qf, -torch.inf))))
+        n = nearest_in_graph(obs.graph)
+        keep[n] = False
+        if not bool(keep.any()):
+            return n
+        best = int(torch.argmax(torch.where(keep, qf, torch.full_like(qf, -torch.inf))))
+        return best if float(qf[best] - qf[n]) > self.advantage else n
 
 
 class EpsilonGreedy:
