@@ -235,7 +235,7 @@ def test_the_loops_policy_takes_its_best_loop_only_by_more_than_its_advantage(pa
         assert LoopsPolicy(lead, 0.125).choose(obs) == best
         assert LoopsPolicy(lead, 0.25).choose(obs) == nearest   # by more than, not as much as
         for q in qs:
-            assert LoopsPolicy(q, 1e-9 - 1.0).choose(obs) in set(loops.tolist()) | {nearest}
+            assert LoopsPolicy(q, -1.0).choose(obs) in set(loops.tolist()) | {nearest}
             assert LoopsPolicy(q, 1.0).choose(obs) in set(loops.tolist()) | {nearest}
 
 
