@@ -173,13 +173,14 @@ class LoopsPolicy(GreedyPolicy):
         g = prepare(obs.graph, self.p)
         qf, _ = masked_frontier_q(self.vertex_q(g), g)
         keep = torch.as_tensor(loops_mask(obs.graph))
-        if self.advantage == 0.0:
-            return int(torch.argmax(torch.where(keep, qf, torch.full_like(qf, -torch.inf))))
-        n = nearest_in_graph(obs.graph)
-        keep[n] = False
-        if not bool(keep.any()):
-            return n
+        if self.advantage != 0.0:
+            n = nearest_in_graph(obs.graph)
+            keep[n] = False             # the best loop, against nearest's choice
+            if not bool(keep.any()):
+                return n
         best = int(torch.argmax(torch.where(keep, qf, torch.full_like(qf, -torch.inf))))
+        if self.advantage == 0.0:
+            return best
         return best if float(qf[best] - qf[n]) > self.advantage else n
 
 
