@@ -275,8 +275,10 @@ class NetConfig:
     head: str = spec("q", choices=("q", "dueling"))
     # The paper's vertex features with the frontier kind ("paper"), or "landmarks": besides them,
     # per vertex, log(1 + the known landmarks within the sonar range) and 1 / (1 + d /
-    # edge_scale), d the distance to the nearest known landmark (docs/training.md).
-    features: str = spec("paper", choices=("paper", "landmarks"))
+    # edge_scale), d the distance to the nearest known landmark (docs/training.md); or "clock":
+    # besides the paper's, at every vertex, the share of the step budget the team has used and
+    # the robot's exploration ratio, so a value can tell how much time a loop still has.
+    features: str = spec("paper", choices=("paper", "landmarks", "clock"))
     # The graph's action mask ("all"), or "loops": narrowed to nearest frontier's choice and the
     # allowed revisiting and rendezvous frontiers, in training and evaluation (docs/training.md).
     actions: str = spec("all", choices=("all", "loops"))
@@ -341,6 +343,11 @@ class DQNConfig:
     # expects from its covariances (Observation.map_sd), k per metre: the error's expectation
     # over the noise, which a policy observes, not one draw of it; training episodes only.
     belief_shaping: float = spec(0.0, ge=0.0)
+    # Ours ("bootstrap": as before): an episode cut at episode.max_steps is, in the learner's
+    # targets, either continued from the robots' last states ("bootstrap", the usual reading of
+    # a time limit) or ended there ("terminal"), as the paper's return and success end it: no
+    # r_goal after the limit. With features "clock" the values can see the limit coming.
+    truncation: str = spec("bootstrap", choices=("bootstrap", "terminal"))
 
 
 @dataclass

@@ -39,7 +39,7 @@ def test_override_applies():
     ("maps.size=inf", "maps.size = inf"),
     ("maps.count", "overrides are written key=value"),
     ("train.net.features=lm",
-     "train.net.features = 'lm': allowed values are one of paper, landmarks"),
+     "train.net.features = 'lm': allowed values are one of paper, landmarks, clock"),
 ])
 def test_bad_values_name_the_key(override, needle):
     with pytest.raises(ConfigError) as err:

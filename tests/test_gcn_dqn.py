@@ -118,6 +118,34 @@ def test_landmark_feature_variant_appends_two_columns_and_runs():
         QNetwork(NET)(g)
 
 
+def test_clock_feature_variant_appends_the_graphs_progress_at_every_vertex(paper_world,
+                                                                          paper_cfg):
+    """features="clock": the paper's columns unchanged, then the graph's `progress` (the share
+    of the step budget used, the robot's exploration ratio) at every vertex; the environment
+    sets it at each observation from its clock and the robot's virtual map."""
+    from pipeline.sim.episode import TeamEnv
+    from tests.conftest import sim_with
+    rng = np.random.default_rng(13)
+    raw = dataclasses.replace(_raw_graph(4, 3, rng), progress=np.array([0.25, 0.6]))
+    net = dataclasses.replace(NET, features="clock")
+    g, base = prepare(raw, net), prepare(raw, NET)
+    assert g.x.shape == (raw.num_nodes, base.x.shape[1] + 2)
+    assert torch.equal(g.x[:, :-2], base.x)
+    np.testing.assert_allclose(g.x[:, -2:].numpy(), np.tile([0.25, 0.6], (raw.num_nodes, 1)),
+                               rtol=1e-6)
+    with torch.no_grad():
+        assert QNetwork(net)(g).shape == (raw.num_nodes,)
+    env = TeamEnv(paper_world, sim_with(paper_cfg.sim, max_steps=80))
+    ready, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(env.observe(0).graph.progress, [0.0, env.observe(0).eta])
+    while env.t == 0 or not ready:
+        obs = {r: env.observe(r) for r in ready}
+        ready, *_ = env.step({r: o.frontiers.xy[0] for r, o in obs.items()})
+    o = env.observe(ready[0])
+    assert 0 < env.t < 80 and o.eta > 0
+    np.testing.assert_allclose(o.graph.progress, [env.t / 80, o.eta])
+
+
 def test_network_is_relu_of_normalised_adjacency_products_and_batches_block_diagonally():
     """Each layer is relu(Â H W + b) (dense Â from `prepare`); a PyG batch of prepared graphs
     gives every graph the Q values it gets alone."""
@@ -614,6 +642,39 @@ def test_the_demonstrator_guides_the_actors_and_labels_the_margin_loss():
     assert any(t.state.frontier_kind[a] == 1 for t, a in zip(res.transitions, want))
     tr.absorb([res])
     assert [t.guide for t in tr.buffer.items] == want
+
+
+def test_the_step_limit_ends_the_learners_targets_only_with_terminal_truncation():
+    """train.dqn.truncation: an episode cut at the step limit leaves each robot's last
+    transition bootstrapping from its last state ("bootstrap") or ended there ("terminal": no
+    next state, terminated), every other stored transition the same; an episode that ends
+    explored or on sigma_max has nothing to cut."""
+    from pipeline.agents.training import (ActorTask, EpisodeData, Trainer, collect_episode,
+                                          cut_transitions)
+    base = ["sim.episode.max_steps=40", "sim.episode.sigma_max=1e9", "train.dqn.n_step=1"]
+    runs = {}
+    for how in ("bootstrap", "terminal"):
+        cfg = load_config("smoke", [*base, f"train.dqn.truncation={how}"])
+        tr = Trainer(cfg, 0)
+        res = collect_episode(ActorTask(cfg, 0, 0, 1.0, tr.published))
+        assert res.summary["why"] == "max_steps"
+        tr.absorb([res])
+        runs[how] = (res, tr.buffer.items)
+    (res, plain), (_, cut) = runs["bootstrap"], runs["terminal"]
+    last = sorted({t.robot: i for i, t in enumerate(res.transitions)}.values())
+    assert sorted(cut_transitions(res, "terminal")) == last and len(last) == 3
+    assert cut_transitions(res, "bootstrap") == set()
+    assert len(plain) == len(cut) == len(res.transitions)
+    for i, (a, b) in enumerate(zip(plain, cut)):
+        assert (a.action, a.reward, a.gamma) == (b.action, b.reward, b.gamma)
+        if i in last:
+            assert a.next_state is not None and not a.terminated
+            assert b.next_state is None and b.terminated
+        else:
+            assert (a.terminated, a.next_state is None) == (b.terminated, b.next_state is None)
+    for why in ("explored", "sigma_max"):
+        done = EpisodeData(0, 0.0, res.transitions, {**res.summary, "why": why})
+        assert cut_transitions(done, "terminal") == set()
 
 
 def test_the_learners_accuracy_reward_scales_r_incre_in_training_episodes_only():

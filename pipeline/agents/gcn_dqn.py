@@ -27,6 +27,7 @@ from pipeline.mapping.graph import N_EDGE_TYPES, ExplorationGraph
 
 N_INPUT = 8  # dist, log trace, one-hot type (current, frontier, other), one-hot frontier kind
 N_LANDMARK_INPUT = 2  # features="landmarks": the known landmarks near each vertex
+N_CLOCK_INPUT = 2     # features="clock": the graph's `progress`, at every vertex
 SELF_LOOP = N_EDGE_TYPES   # the typed layers' type of the normalised adjacency's self-loops
 N_TYPES = N_EDGE_TYPES + 1  # the typed layers' blocks: every edge type and the self-loops
 
@@ -65,7 +66,7 @@ def landmark_features(pos: np.ndarray, landmark_mask: np.ndarray, radius: float,
 
 def n_inputs(p: "NetParams") -> int:
     """The network's input width under `p.features`."""
-    return N_INPUT + (N_LANDMARK_INPUT if p.features == "landmarks" else 0)
+    return N_INPUT + {"landmarks": N_LANDMARK_INPUT, "clock": N_CLOCK_INPUT}.get(p.features, 0)
 
 
 def edge_weights(distance: torch.Tensor, scale: float) -> torch.Tensor:
@@ -83,7 +84,8 @@ class NetParams:
     edge_scale: float
     conv: str = "gcn"   # "gcn" (the paper's), or "typed": one linear map per edge type
     head: str = "q"     # "q" (one Q per vertex), or "dueling": V(graph) + A(vertex) - mean A
-    features: str = "paper"   # "paper" (N_INPUT), or "landmarks": + `landmark_features`
+    features: str = "paper"   # "paper" (N_INPUT), "landmarks": + `landmark_features`, or
+                              # "clock": + the graph's `progress` (step budget used, eta)
     landmark_radius: float = 7.5   # m, the radius `landmark_features` counts within
     actions: str = "all"   # "all" (the graph's action mask), or "loops": `loops_mask`
 
@@ -114,6 +116,9 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
     if p.features == "landmarks":
         extra = landmark_features(graph.pos, graph.landmark_mask, p.landmark_radius, p.edge_scale)
         x = torch.cat([x, torch.as_tensor(extra, dtype=torch.float32)], 1)
+    elif p.features == "clock":
+        clock = torch.as_tensor(graph.progress, dtype=torch.float32).expand(n, N_CLOCK_INPUT)
+        x = torch.cat([x, clock], 1)
     w = edge_weights(torch.as_tensor(graph.edge_weight, dtype=torch.float32), p.edge_scale)
     ei, w = gcn_norm(torch.as_tensor(graph.edge_index, dtype=torch.int64), w, n, improved=True,
                      add_self_loops=True)
@@ -586,6 +591,8 @@ class DQNParams:
     prioritized: bool = False       # proportional prioritised replay (`PrioritizedReplay`)
     per_alpha: float = 0.6          # its priority exponent
     per_beta: float = 0.4           # its importance-sampling exponent, rising to 1 over training
+    truncation: str = "bootstrap"   # an episode cut at the step limit: "bootstrap" from the
+                                    # robots' last states, or "terminal" (nothing after it)
 
 
 class DQN:

@@ -287,6 +287,15 @@ def collect_episode(task: ActorTask) -> EpisodeData:
     return EpisodeData(e, task.epsilon, transitions, summary, guides)
 
 
+def cut_transitions(res: EpisodeData, truncation: str) -> set[int]:
+    """The transitions the learner ends at the step limit: with `truncation` "terminal" and the
+    episode cut by episode.max_steps, each robot's last one (nothing is bootstrapped after the
+    limit, as nothing is paid after it); none otherwise."""
+    if truncation != "terminal" or res.summary["why"] != "max_steps":
+        return set()
+    return set({tr.robot: i for i, tr in enumerate(res.transitions)}.values())
+
+
 class Trainer:
     def __init__(self, cfg: Config, seed: int):
         self.cfg, self.seed = cfg, seed
@@ -353,11 +362,12 @@ class Trainer:
                 if hit is None:
                     hit = prepared[id(graph)] = (graph, prepare(graph, self.dqn.q.p))
                 return hit[1]
+            cut = cut_transitions(res, self.p.truncation)
             for i, tr in enumerate(res.transitions):
-                nxt = None if tr.next_state is None else view(tr.next_state)
+                nxt = None if tr.next_state is None or i in cut else view(tr.next_state)
                 one = Transition(view(tr.state), tr.action, tr.reward * self.reward_scale, nxt,
-                                 tr.terminated, transition_discount(self.p, tr.steps),
-                                 self.margin_label(res, i))
+                                 tr.terminated or i in cut,
+                                 transition_discount(self.p, tr.steps), self.margin_label(res, i))
                 for t in nstep.push(tr.robot, one):
                     self.buffer.add(t)
             for t in nstep.flush():        # truncated episodes leave tails behind

@@ -14,7 +14,7 @@ Edges, undirected (both directions stored), weighted by the Euclidean distance b
   4 rendezvous frontier - current pose.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,6 +39,10 @@ class ExplorationGraph:
     landmark_mask: np.ndarray  # (N,) bool: known-landmark vertices
     action_mask: np.ndarray    # (F,) bool: frontiers the action mask allows
     frontier_kind: np.ndarray  # (F,) int64: EXPLORATION, REVISIT or RENDEZVOUS
+    # (2,) where the episode stands at the decision: the share of the step budget the team has
+    # used and the deciding robot's exploration ratio; set by the environment
+    # (`TeamEnv.observe`), zeros where none is known. Only `features: clock` reads it.
+    progress: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     @property
     def num_nodes(self) -> int:

@@ -21,6 +21,7 @@ repulsion is local and sensed). A goal counts as reached when the *estimated* po
 the goal radius. Distances travelled are measured on the ground truth.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -200,8 +201,12 @@ class TeamEnv:
 
     # -- what the robots know, and how wrong it is -------------------------------------------
     def observe(self, r: int) -> Observation:
-        """Robot r's observation at a decision (`pipeline.sim.observation`)."""
-        return self.knowledge.observe(r)
+        """Robot r's observation at a decision (`pipeline.sim.observation`), its graph's
+        `progress` the episode's clock (t / max_steps, which every robot can count) and the
+        robot's own exploration ratio."""
+        obs = self.knowledge.observe(r)
+        progress = np.array([self.t / self.cfg.episode.max_steps, obs.eta])
+        return dataclasses.replace(obs, graph=dataclasses.replace(obs.graph, progress=progress))
 
     def local_map(self, r: int) -> LocalMap:
         return self.knowledge.local_map(r)
