@@ -80,7 +80,7 @@ def test_an_ensemble_runs_once_per_episode_with_every_seeds_weights(smoke):
 def test_the_ensemble_takes_the_argmax_of_the_mean_q(env):
     import torch
     from pipeline.agents.training import EnsemblePolicy
-    p = net_params(load_config("paper"))
+    p = net_params(load_config("paper_all_frontiers"))
     torch.manual_seed(0)
     qs = [QNetwork(p).eval() for _ in range(3)]
     obs = env.observe(0)
@@ -125,7 +125,7 @@ def test_the_cautious_policy_departs_from_nearest_only_by_more_than_its_advantag
     import torch
     from pipeline.agents.gcn_dqn import prepare
     from pipeline.agents.training import CautiousPolicy
-    p = net_params(load_config("paper"))
+    p = net_params(load_config("paper_all_frontiers"))
     obs = env.observe(0)
     g = prepare(obs.graph, p)
     allowed = np.flatnonzero(g.action_mask.numpy())
@@ -169,7 +169,7 @@ def _observations_with_a_loop(paper_world, paper_cfg, n=6):
 def test_the_loops_policy_takes_nearest_frontiers_goal_or_a_loop(paper_world, paper_cfg):
     from pipeline.agents.gcn_dqn import prepare
     from pipeline.agents.training import LoopsPolicy
-    p = net_params(load_config("paper"))
+    p = net_params(load_config("paper_all_frontiers"))
     torch.manual_seed(0)
     qs = [QNetwork(p).eval() for _ in range(3)]
     seen_other, led = False, 0
@@ -209,7 +209,7 @@ def test_the_loops_policy_takes_its_best_loop_only_by_more_than_its_advantage(pa
     network's other exploration frontiers never count; 0 is the plain LoopsPolicy."""
     from pipeline.agents.gcn_dqn import prepare
     from pipeline.agents.training import LoopsPolicy
-    p = net_params(load_config("paper"))
+    p = net_params(load_config("paper_all_frontiers"))
     torch.manual_seed(1)
     qs = [QNetwork(p).eval() for _ in range(3)]
     for obs in _observations_with_a_loop(paper_world, paper_cfg, n=3):
@@ -246,8 +246,8 @@ def test_a_network_of_loops_acts_and_explores_only_among_nearests_goal_and_the_l
     with the same weights, and an exploratory decision draws from that set, all of it."""
     from pipeline.agents.gcn_dqn import epsilon_greedy, loops_mask, prepare
     from pipeline.agents.training import LoopsPolicy
-    p_all = net_params(load_config("paper"))
-    p = net_params(load_config("paper", ["train.net.actions=loops"]))
+    p_all = net_params(load_config("paper_all_frontiers"))
+    p = net_params(load_config("paper_all_frontiers", ["train.net.actions=loops"]))
     assert p.actions == "loops" and p_all.actions == "all"
     torch.manual_seed(1)
     q_all = QNetwork(p_all).eval()

@@ -88,18 +88,27 @@ def test_an_edited_or_missing_shipped_policy_is_named(shipped_root, tmp_path):
 
 def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypatch):
     plain, paper = load_config("paper_plain"), load_config("paper")
-    assert plain.train.dqn.explore_guide == 0.0 and paper.train.dqn.explore_guide == 1.0
+    frontiers = load_config("paper_all_frontiers")
+    # the paper config's learner chooses among loops, told the time; paper_all_frontiers, the
+    # base of the variants screened before, among every frontier
+    assert (paper.train.net.actions, paper.train.net.features, paper.train.dqn.truncation) == \
+        ("loops", "clock", "terminal")
+    assert (frontiers.train.net.actions, frontiers.train.net.features,
+            frontiers.train.dqn.truncation) == ("all", "paper", "bootstrap")
+    assert (paper.train.dqn.explore_guide, frontiers.train.dqn.explore_guide) == (0.5, 1.0)
+    assert plain.train.dqn.explore_guide == 0.0
     guided = load_config("paper_guided")
-    assert (paper.train.dqn.margin_weight, guided.train.dqn.margin_weight,
-            plain.train.dqn.margin_weight) == (0.1, 0.0, 0.0)
+    assert (paper.train.dqn.margin_weight, frontiers.train.dqn.margin_weight,
+            guided.train.dqn.margin_weight, plain.train.dqn.margin_weight) == (0.01, 0.1, 0.0, 0.0)
     assert guided.train.dqn.explore_guide == 1.0 and guided.train.decisions == 20000
     assert (plain.train.decisions, paper.train.decisions) == (40000, 40000)
     assert plain.sim == paper.sim and plain.evaluate.seeds == paper.evaluate.seeds
-    assert plain.evaluate.methods == ["learned"]
-    # the paper config's learner is paid 5 x r_incre in training; paper_margin, the base of the
-    # variants screened before, the paper's reward
+    assert plain.evaluate.methods == ["learned"] == frontiers.evaluate.methods
+    # both learners are paid 5 x r_incre in training; paper_margin, the base of the variants
+    # screened before that, the paper's reward
     margin = load_config("paper_margin")
-    assert (paper.train.dqn.incre_scale, margin.train.dqn.incre_scale) == (5.0, 1.0)
+    assert (paper.train.dqn.incre_scale, frontiers.train.dqn.incre_scale,
+            margin.train.dqn.incre_scale) == (5.0, 5.0, 1.0)
     assert margin.train.dqn.margin_weight == 0.1 and margin.evaluate.seeds == paper.evaluate.seeds
     assert {load_config(n).train.dqn.incre_scale for n in ("paper_guided", "paper_plain",
                                                              "paper_revisit")} == {1.0}
@@ -157,7 +166,8 @@ def test_every_committed_bundle_serves_the_config_of_its_name():
     from pipeline.stages.shipped import check_bundle
     root = Path(__file__).resolve().parents[1]
     names = sorted(p.name for p in (root / "results/reference/policies").iterdir())
-    assert {"paper", "paper_guided", "paper_plain", "paper_revisit"} <= set(names)
+    assert {"paper", "paper_all_frontiers", "paper_guided", "paper_plain",
+            "paper_revisit"} <= set(names)
     for name in names:
         cfg = load_config(name)
         for s in cfg.train.seeds:

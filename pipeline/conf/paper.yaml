@@ -11,24 +11,35 @@ maps:
 train:
   # three training seeds, each its own cached policy; the evaluation runs all three
   seeds: [0, 1, 2]
-  # 40 000 decisions (~600 episodes) per seed: with the large-margin loss, seed 0's pose RMSE fell
-  # from 0.406 m at 20 000 to 0.360 m (docs/training.md, "The large-margin loss")
+  # 40 000 decisions (~600 episodes) per seed
   decisions: 40000
   heldout_maps: 20
   threads: 1
   checkpoint_every: 100
+  net:
+    # the learner chooses among nearest frontier's goal and the allowed revisiting and
+    # rendezvous frontiers (loops), in training and evaluation (docs/training.md, "Trained to
+    # choose only loops"); paper_all_frontiers.yaml chooses among every frontier
+    actions: loops
+    # beside the paper's vertex features, the share of the step budget used and the robot's
+    # exploration ratio at every vertex, so a value can tell how much time a loop still has
+    # (docs/training.md, "Told the time")
+    features: clock
   dqn:
-    # every exploratory decision takes the nearest exploration frontier (docs/training.md,
-    # "Guided exploration"); paper_plain.yaml is the paper's uniform exploration
-    explore_guide: 1.0
-    # the large-margin loss of DQN from demonstrations on the nearest frontier's action, beside
-    # the TD loss (docs/training.md, "The large-margin loss"); paper_guided.yaml is without it
-    margin_weight: 0.1
+    # half of the exploratory decisions take nearest frontier's goal, half are uniform over the
+    # narrowed set (mostly loops) (docs/training.md, "Guided exploration")
+    explore_guide: 0.5
+    # the large-margin loss of DQN from demonstrations on nearest frontier's choice, beside the
+    # TD loss, at a tenth of paper_all_frontiers's weight: at 0 no training episode finished
+    # (docs/training.md, "The large-margin loss", "Told the time")
+    margin_weight: 0.01
     # the training episodes pay the learner 5 x the paper's r_incre (50); every held-out,
-    # validation and evaluation return is the paper's. Against the same learner paid the paper's
-    # reward (paper_margin.yaml), pose RMSE -0.045 [-0.070, -0.021] m (docs/training.md, "The
-    # learner paid for accuracy")
+    # validation and evaluation return is the paper's (docs/training.md, "The learner paid for
+    # accuracy")
     incre_scale: 5.0
+    # an episode cut at the step limit ends in the learner's targets, as the paper's return and
+    # success end it (docs/training.md, "Told the time")
+    truncation: terminal
 evaluate:
   # every method, nearest_revisit (the accuracy-minded nearest frontier) included
   methods: [learned, learned_nocomm, nearest, nearest_revisit, random, cost_utility, em]
