@@ -1,15 +1,18 @@
 """The Q-network, masked argmax, TD targets, learning a known task, resume, determinism."""
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from torch_geometric.data import Batch, Data
+from torch_geometric.nn.conv.gcn_conv import gcn_norm
 
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, QNetwork, Transition,
                                      edge_weights, greedy_actions, landmark_features,
-                                     masked_frontier_q, normalise_features, prepare, td_targets)
+                                     masked_frontier_q, prepare, td_targets)
 from pipeline.config import load_config
 from pipeline.mapping.graph import ExplorationGraph
 from pipeline.sim.reward import RewardParams, reward
@@ -60,6 +63,92 @@ def _dense_adjacency(raw: ExplorationGraph) -> tuple[np.ndarray, np.ndarray]:
     types[np.arange(n), np.arange(n)] = 5
     dinv = 1 / np.sqrt(A.sum(1))
     return dinv[:, None] * A * dinv[None, :], types
+
+
+def normalise_features(x: torch.Tensor, dist_scale: float, trace_scale: float,
+                       frontier_mask: torch.Tensor, frontier_kind: torch.Tensor) -> torch.Tensor:
+    """The vertex features in torch, as `prepare` computed them before it wrote them in numpy:
+    (dist / dist_scale, log(1 + trace / trace_scale), one-hot type), then a one-hot of the
+    frontier kind (zeros for non-frontier vertices)."""
+    onehot = F.one_hot(x[:, 2].long() - 1, 3).to(x.dtype)
+    kind = torch.zeros(len(x), 3, dtype=x.dtype)
+    if len(frontier_kind):
+        kind[frontier_mask] = F.one_hot(frontier_kind, 3).to(x.dtype)
+    return torch.cat([x[:, :1] / dist_scale, torch.log1p(x[:, 1:2] / trace_scale), onehot,
+                      kind], 1)
+
+
+def _pyg_view(raw: ExplorationGraph, net: NetParams) -> tuple[torch.Tensor, torch.Tensor]:
+    """`prepare`'s features and adjacency as torch and PyG compute them: `normalise_features`
+    (+ the clock), PyG's `gcn_norm` (improved self-loops), torch's COO coalesce and CSR, with
+    32-bit indices; the adjacency as the CSR matrix."""
+    x = normalise_features(torch.as_tensor(raw.x, dtype=torch.float32), net.dist_scale,
+                           net.trace_scale, torch.as_tensor(raw.frontier_mask),
+                           torch.as_tensor(raw.frontier_kind, dtype=torch.int64))
+    if net.features == "clock":
+        x = torch.cat([x, torch.as_tensor(raw.progress, dtype=torch.float32).expand(len(x), 2)],
+                      1)
+    n = raw.num_nodes
+    w = edge_weights(torch.as_tensor(raw.edge_weight, dtype=torch.float32), net.edge_scale)
+    ei, w = gcn_norm(torch.as_tensor(raw.edge_index, dtype=torch.int64), w, n, improved=True,
+                     add_self_loops=True)
+    with warnings.catch_warnings():   # torch flags its CSR layout as beta
+        warnings.simplefilter("ignore", UserWarning)
+        a = torch.sparse_coo_tensor(ei.flip(0), w, (n, n)).coalesce().to_sparse_csr()
+        return x, torch.sparse_csr_tensor(a.crow_indices().int(), a.col_indices().int(),
+                                          a.values(), (n, n))
+
+
+def _assert_prepared_as_pyg(raw: ExplorationGraph, net: NetParams) -> None:
+    x, adj = _pyg_view(raw, net)
+    g = prepare(raw, net)
+    assert g.x.dtype == torch.float32 and torch.equal(g.x, x)
+    for got, want in [(g.adj_t.crow_indices(), adj.crow_indices()),
+                      (g.adj_t.col_indices(), adj.col_indices()), (g.adj_t.values(), adj.values()),
+                      (g.crow, adj.crow_indices()), (g.col, adj.col_indices()),
+                      (g.val, adj.values())]:
+        assert got.dtype == want.dtype and torch.equal(got, want)
+
+
+def test_prepare_gives_torch_and_pygs_values_bit_for_bit(paper_world, paper_cfg):
+    """`prepare`'s numpy features and normalised adjacency equal, bit for bit, those of the torch
+    feature arithmetic and PyG's `gcn_norm` + torch's COO-to-CSR conversion (what it called
+    before, so a policy's decisions and training are unchanged): on the exploration graphs of a
+    paper-map episode (every robot's decisions, the clock features), on random graphs with
+    distances of every scale, and on graphs with a repeated edge or a self-loop (PyG's path)."""
+    from pipeline.agents.baselines import NearestFrontier
+    from pipeline.agents.training import net_params
+    from pipeline.sim.episode import TeamEnv
+    from tests.conftest import sim_with
+    net = net_params(paper_cfg)
+    assert net.features == "clock"
+    env = TeamEnv(paper_world, sim_with(paper_cfg.sim, max_steps=120))
+    ready, _ = env.reset(seed=3)
+    nf, seen = NearestFrontier(), 0
+    while True:
+        goals = {}
+        for r in ready:
+            obs = env.observe(r)
+            _assert_prepared_as_pyg(obs.graph, net)
+            seen += 1
+            goals[r] = obs.frontiers.xy[nf.choose(obs)]
+        ready, term, trunc, _ = env.step(goals)
+        if term or trunc:
+            break
+    assert seen >= 10
+    rng = np.random.default_rng(21)
+    for trial in range(60):
+        raw = _raw_graph(int(rng.integers(0, 30)), int(rng.integers(1, 12)), rng)
+        raw.edge_weight[:] = rng.uniform(0, 10 ** rng.uniform(-2, 3), raw.edge_weight.shape)
+        raw.x[:, 1] = rng.uniform(0, 10 ** rng.uniform(-3, 2), len(raw.x))
+        _assert_prepared_as_pyg(raw, NET)
+    raw = _raw_graph(2, 2, rng)
+    repeated = dataclasses.replace(raw, edge_index=np.c_[raw.edge_index, [[1], [0]]],
+                                   edge_weight=np.r_[raw.edge_weight, 3.0])
+    looped = dataclasses.replace(raw, edge_index=np.c_[raw.edge_index, [[2], [2]]],
+                                 edge_weight=np.r_[raw.edge_weight, 1.0])
+    for g in (repeated, looped):
+        _assert_prepared_as_pyg(g, NET)
 
 
 def _graph(*args, **kw) -> Data:

@@ -35,21 +35,6 @@ N_TYPES = N_EDGE_TYPES + 1  # the typed layers' blocks: every edge type and the 
 # --------------------------------------------------------------------------------------------------
 # pure functions
 # --------------------------------------------------------------------------------------------------
-def normalise_features(x: torch.Tensor, dist_scale: float, trace_scale: float,
-                       frontier_mask: torch.Tensor | None = None,
-                       frontier_kind: torch.Tensor | None = None) -> torch.Tensor:
-    """(v_dist, v_trace, v_type) -> (dist / dist_scale, log(1 + trace / trace_scale), one-hot
-    type), then a one-hot of the frontier kind (exploration, revisit, rendezvous; zeros for
-    non-frontier vertices)."""
-    t = x[:, 2].long()
-    onehot = F.one_hot(t - 1, 3).to(x.dtype)
-    kind = torch.zeros(len(x), 3, dtype=x.dtype)
-    if frontier_mask is not None and frontier_kind is not None and len(frontier_kind):
-        kind[frontier_mask] = F.one_hot(frontier_kind, 3).to(x.dtype)
-    return torch.cat([x[:, :1] / dist_scale, torch.log1p(x[:, 1:2] / trace_scale), onehot,
-                      kind], 1)
-
-
 def landmark_features(pos: np.ndarray, landmark_mask: np.ndarray, radius: float,
                       scale: float) -> np.ndarray:
     """(N, 2) per vertex at `pos`: log(1 + the number of known landmarks within `radius` m),
@@ -69,9 +54,10 @@ def n_inputs(p: "NetParams") -> int:
     return N_INPUT + {"landmarks": N_LANDMARK_INPUT, "clock": N_CLOCK_INPUT}.get(p.features, 0)
 
 
-def edge_weights(distance: torch.Tensor, scale: float) -> torch.Tensor:
+def edge_weights(distance: np.ndarray | torch.Tensor, scale: float) -> np.ndarray | torch.Tensor:
     """Adjacency weight of an edge of Euclidean length d: 1 / (1 + d / scale), so near vertices
-    couple strongly and far ones weakly (the graph's edges are weighted by distance)."""
+    couple strongly and far ones weakly (the graph's edges are weighted by distance). In the
+    distances' own float type, numpy's or torch's: float32 gives the same values in both."""
     return 1.0 / (1.0 + distance / scale)
 
 
@@ -107,34 +93,33 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
     the weights, so it is computed once per decision and stored as is in the replay buffer; PyG's
     batching stacks the adjacencies block-diagonally and every GCN layer is one sparse product.
     With `p.actions == "loops"` the action mask is `loops_mask`'s, for acting, exploring, the
-    replay's targets and the margin loss alike."""
+    replay's targets and the margin loss alike.
+
+    Every decision prepares a graph, so both halves are written in numpy for a graph of ~100
+    vertices: `vertex_features` and `normalised_adjacency` give the float32 values of the torch
+    feature arithmetic and of PyG's `gcn_norm` with torch's COO-to-CSR conversion, which
+    `prepare` called before, bit for bit (a test compares them), in less than half the time;
+    the typed layers' view and a graph with a self-loop or a repeated edge take PyG's path."""
     n = graph.num_nodes
-    frontier_mask = torch.as_tensor(graph.frontier_mask, dtype=torch.bool)
-    x = normalise_features(torch.as_tensor(graph.x, dtype=torch.float32), p.dist_scale,
-                           p.trace_scale, frontier_mask,
-                           torch.as_tensor(graph.frontier_kind, dtype=torch.int64))
-    if p.features == "landmarks":
-        extra = landmark_features(graph.pos, graph.landmark_mask, p.landmark_radius, p.edge_scale)
-        x = torch.cat([x, torch.as_tensor(extra, dtype=torch.float32)], 1)
-    elif p.features == "clock":
-        clock = torch.as_tensor(graph.progress, dtype=torch.float32).expand(n, N_CLOCK_INPUT)
-        x = torch.cat([x, clock], 1)
-    w = edge_weights(torch.as_tensor(graph.edge_weight, dtype=torch.float32), p.edge_scale)
-    ei, w = gcn_norm(torch.as_tensor(graph.edge_index, dtype=torch.int64), w, n, improved=True,
-                     add_self_loops=True)
+    frontier_mask = torch.from_numpy(np.asarray(graph.frontier_mask, dtype=bool))
+    x = torch.from_numpy(vertex_features(graph, p))
+    if p.conv == "typed":
+        csr, ei, w = None, None, None
+    else:
+        csr = normalised_adjacency(graph, p.edge_scale)
+    if csr is None:
+        ei, w = _gcn_norm(graph, p.edge_scale)
+        csr = _csr_of_transpose(ei, w, n)
+    crow, col, val = csr
     with warnings.catch_warnings():  # torch flags its CSR layout as beta, once per process
         warnings.simplefilter("ignore", UserWarning)
-        adj_t = torch.sparse_coo_tensor(ei.flip(0), w, (n, n),
-                                        check_invariants=False).coalesce().to_sparse_csr()
-        # 32-bit indices: what torch's CPU sparse product (MKL) takes without converting them
-        adj_t = torch.sparse_csr_tensor(adj_t.crow_indices().int(), adj_t.col_indices().int(),
-                                        adj_t.values(), (n, n), check_invariants=False)
+        adj_t = torch.sparse_csr_tensor(crow, col, val, (n, n), check_invariants=False)
+    mask = loops_mask(graph) if p.actions == "loops" else graph.action_mask
     # the CSR parts kept beside the matrix: `batch_graphs` concatenates them without accessors
-    data = Data(x=x, adj_t=adj_t, crow=adj_t.crow_indices(), col=adj_t.col_indices(),
-                val=adj_t.values(), frontier_mask=frontier_mask,
-                action_mask=torch.as_tensor(
-                    loops_mask(graph) if p.actions == "loops" else graph.action_mask,
-                    dtype=torch.bool), num_nodes=n)
+    data = Data.from_dict(dict(x=x, adj_t=adj_t, crow=crow, col=col, val=val,
+                               frontier_mask=frontier_mask,
+                               action_mask=torch.from_numpy(np.asarray(mask, dtype=bool)),
+                               num_nodes=n))
     if p.conv == "typed":
         kind = torch.cat([torch.as_tensor(graph.edge_type, dtype=torch.int64),
                           torch.full((n,), SELF_LOOP, dtype=torch.int64)])
@@ -142,6 +127,83 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
             raise ValueError("gcn_norm was expected to append one self-loop per vertex")
         _add_typed(data, ei, w, kind, n)
     return data
+
+
+def vertex_features(graph: ExplorationGraph, p: NetParams) -> np.ndarray:
+    """(N, n_inputs(p)) float32: the graph's (v_dist, v_trace, v_type) normalised, (dist /
+    dist_scale, log(1 + trace / trace_scale), one-hot type (current, frontier, other)), then a
+    one-hot of the frontier kind (exploration, revisit, rendezvous; zeros for non-frontier
+    vertices), then `p.features`' columns (`landmark_features`, or the graph's `progress` at
+    every vertex). float32 throughout, divided as torch divides a float32 tensor by a Python
+    number, with torch's own log1p (numpy's differs in the last bit)."""
+    x = np.asarray(graph.x, dtype=np.float32)
+    n = len(x)
+    out = np.zeros((n, n_inputs(p)), dtype=np.float32)
+    out[:, 0] = x[:, 0] / np.float32(p.dist_scale)
+    out[:, 1] = torch.log1p(torch.from_numpy(x[:, 1] / np.float32(p.trace_scale))).numpy()
+    rows = np.arange(n)
+    out[rows, 1 + x[:, 2].astype(np.int64)] = 1.0          # type 1, 2, 3 -> columns 2, 3, 4
+    kind = np.asarray(graph.frontier_kind, dtype=np.int64)
+    if len(kind):
+        out[np.flatnonzero(graph.frontier_mask), 5 + kind] = 1.0
+    if p.features == "landmarks":
+        out[:, N_INPUT:] = landmark_features(graph.pos, graph.landmark_mask, p.landmark_radius,
+                                             p.edge_scale)
+    elif p.features == "clock":
+        out[:, N_INPUT:] = np.asarray(graph.progress, dtype=np.float32)
+    return out
+
+
+def normalised_adjacency(graph: ExplorationGraph, edge_scale: float
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """PyG's `gcn_norm` (improved: self-loops of weight 2, D^-1/2 (A + 2I) D^-1/2, the
+    `edge_weights` of the graph's distances) as the CSR parts (crow, col, values; 32-bit
+    indices) of its transpose, the layers' `adj_t`, in numpy: the self-loops appended and the
+    degrees summed in the same order with the same correctly rounded float32 operations, so the
+    same values, and the rows sorted by index arithmetic instead of a sparse COO coalesce. None
+    for a graph with a self-loop or a repeated edge, which `gcn_norm` and the coalesce treat
+    otherwise."""
+    n = graph.num_nodes
+    src, dst = np.asarray(graph.edge_index, dtype=np.int64)
+    if (src == dst).any():
+        return None
+    loops = np.arange(n, dtype=np.int64)
+    src, dst = np.concatenate([src, loops]), np.concatenate([dst, loops])
+    # the transpose's entry (dst, src), in row-major order; a repeated key is a repeated edge
+    key = dst * n + src
+    order = np.argsort(key, kind="stable")
+    if len(key) > 1 and not (np.diff(key[order]) > 0).all():
+        return None
+    w = np.concatenate([edge_weights(np.asarray(graph.edge_weight, dtype=np.float32),
+                                     edge_scale), np.full(n, 2.0, dtype=np.float32)])
+    deg = np.zeros(n, dtype=np.float32)
+    np.add.at(deg, dst, w)   # in edge order, as torch's scatter_add_ sums them
+    with np.errstate(divide="ignore"):
+        deg_inv_sqrt = np.float32(1.0) / np.sqrt(deg)   # torch's pow(-0.5): 1 / sqrt
+    deg_inv_sqrt[np.isinf(deg_inv_sqrt)] = 0.0
+    w = deg_inv_sqrt[src] * w * deg_inv_sqrt[dst]
+    crow = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(dst, minlength=n), out=crow[1:])
+    return (torch.from_numpy(crow), torch.from_numpy(src[order].astype(np.int32)),
+            torch.from_numpy(w[order]))
+
+
+def _gcn_norm(graph: ExplorationGraph, edge_scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """PyG's `gcn_norm` of the graph (COO: edge index and values, self-loops appended)."""
+    w = edge_weights(torch.as_tensor(graph.edge_weight, dtype=torch.float32), edge_scale)
+    return gcn_norm(torch.as_tensor(graph.edge_index, dtype=torch.int64), w, graph.num_nodes,
+                    improved=True, add_self_loops=True)
+
+
+def _csr_of_transpose(ei: torch.Tensor, w: torch.Tensor, n: int
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The CSR parts (32-bit indices, what torch's CPU sparse product takes without converting
+    them) of the transpose of the COO matrix (ei, w), repeated entries summed."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        a = torch.sparse_coo_tensor(ei.flip(0), w, (n, n),
+                                    check_invariants=False).coalesce().to_sparse_csr()
+    return a.crow_indices().int(), a.col_indices().int(), a.values()
 
 
 def _add_typed(data: Data, ei: torch.Tensor, w: torch.Tensor, kind: torch.Tensor,
