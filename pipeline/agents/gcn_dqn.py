@@ -103,11 +103,8 @@ def prepare(graph: ExplorationGraph, p: NetParams) -> Data:
     n = graph.num_nodes
     frontier_mask = torch.from_numpy(np.asarray(graph.frontier_mask, dtype=bool))
     x = torch.from_numpy(vertex_features(graph, p))
-    if p.conv == "typed":
-        csr, ei, w = None, None, None
-    else:
-        csr = normalised_adjacency(graph, p.edge_scale)
-    if csr is None:
+    csr = None if p.conv == "typed" else normalised_adjacency(graph, p.edge_scale)
+    if csr is None:   # PyG's path; the typed layers' blocks read its COO form
         ei, w = _gcn_norm(graph, p.edge_scale)
         csr = _csr_of_transpose(ei, w, n)
     crow, col, val = csr
