@@ -124,6 +124,22 @@ def test_cells_in_range_and_occupancy_against_every_cell():
         np.testing.assert_array_equal(vm.logodds[idx], want)
 
 
+def test_cells_in_range_many_is_cells_in_range_of_each_point():
+    """All points at once (inside the grid, on its edges and corners, beyond it, none): each
+    point's cells, in its order, and nothing else."""
+    vm = VirtualMap(PARAMS)
+    rng = np.random.default_rng(5)
+    pts = np.r_[rng.uniform(-3.0, 83.0, (200, 2)), [[0.0, 0.0], [80.0, 80.0], [40.0, 40.0],
+                                                    [0.2, 79.9], [7.0, 40.0], [72.9, 12.0]]]
+    cells, point = vm.cells_in_range_many(pts)
+    assert np.all(np.diff(point) >= 0)
+    for q, xy in enumerate(pts):
+        np.testing.assert_array_equal(cells[point == q], vm.cells_in_range(xy))
+    for none in (np.empty((0, 2)), np.array([[-30.0, -30.0]])):
+        cells, point = vm.cells_in_range_many(none)
+        assert len(cells) == len(point) == 0
+
+
 def test_observed_cells_get_the_formula_covariance():
     vm = VirtualMap(PARAMS)
     pose, cov = np.array([40.0, 40.0, 0.3]), np.diag([0.04, 0.02, 1e-4])

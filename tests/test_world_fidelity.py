@@ -10,13 +10,15 @@ import pandas as pd
 import pytest
 
 from pipeline import methods
-from pipeline.agents.baselines import CostUtility, NearestFrontier, RandomFrontier
-from pipeline.agents.em import EMPlanner, landmark_correction, path_samples, predicted_map_gain
+from pipeline.agents.baselines import CostUtility, NearestFrontier, RandomFrontier, task_penalty
+from pipeline.agents.em import (EMPlanner, landmark_correction, path_samples, predicted_map_gain,
+                               propagate_straight)
 from pipeline.cache import Pipeline
 from pipeline.config import load_config
 from pipeline.evaluation import grid, run_task
+from pipeline.geometry import body_to_world, inv2
 from pipeline.mapping.frontiers import EXPLORATION, RENDEZVOUS, REVISIT, Frontiers, action_mask
-from pipeline.mapping.virtual_map import jacobians
+from pipeline.mapping.virtual_map import cell_covariance, covariance_intersection, jacobians
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams, explored, reward
 from pipeline.sim.rollout import run_episode
@@ -186,6 +188,80 @@ def test_em_counts_the_cells_along_the_way(paper_world, paper_cfg):
     gain = predicted_map_gain(vm, xy, valid, heading, P, 0.004, 0.001)
     assert gain[0] < gain[1] - 10.0, gain
     assert (dist == 20.0).all() and valid.sum(axis=1).tolist() == [4, 4]
+
+
+def _em_reference(em: EMPlanner, obs) -> np.ndarray:
+    """EM's utilities one virtual pose at a time: each pose corrected by its landmarks after its
+    propagation, each pose's cells looked up alone and folded in path order."""
+    fr, pose = obs.frontiers, obs.pose
+    xy, valid, along, heading, dist = path_samples(pose, fr.xy, em.path_step)
+    K, S = valid.shape
+    q = obs.noise.odometry_sigmas(obs.step_length)
+    sig_b, sig_r = obs.noise.bearing_range_sigmas()
+    R = np.diag([sig_b ** 2, sig_r ** 2])
+    P = np.broadcast_to(body_to_world(obs.pose_cov, pose[2]), (K, 3, 3)).copy()
+    covs, done = np.zeros((K, S, 3, 3)), np.zeros(K)
+    lm, lm_cov = obs.landmark_xy, obs.landmark_cov
+    L = len(lm)
+    for j in range(S):
+        n = np.where(valid[:, j], np.ceil((along[:, j] - done) / obs.step_length), 0.0)
+        P = propagate_straight(P, heading, n, q[0], q[2], q[1])
+        poses = np.column_stack([xy[:, j], heading])
+        seen = (np.linalg.norm(lm[None] - poses[:, None, :2], axis=-1) <= obs.sensor_range) & \
+            (np.linalg.norm(lm[None] - poses[:, None, :2], axis=-1) > 0.5) if L else None
+        if L and seen.any():
+            hx, hl = jacobians(np.repeat(poses, L, axis=0), np.tile(lm, (K, 1)))
+            Sm = R + hl @ np.tile(lm_cov, (K, 1, 1)) @ np.swapaxes(hl, 1, 2)
+            gain = (np.swapaxes(hx, 1, 2) @ inv2(Sm) @ hx).reshape(K, L, 3, 3)
+            info = np.linalg.inv(P) + np.einsum("kl,klij->kij", seen.astype(float), gain)
+            out = np.where(seen.any(axis=1)[:, None, None], np.linalg.inv(info), P)
+            P = np.where(valid[:, j, None, None], out, P)
+        covs[:, j] = P
+        done = np.where(valid[:, j], along[:, j], done)
+    vm = obs.virtual_map
+    cells = [[vm.cells_in_range(xy[k, j]) if valid[k, j] else np.empty(0, int)
+              for j in range(S)] for k in range(K)]
+    union = [np.unique(np.concatenate(c)) for c in cells]
+    offset = np.cumsum([0] + [len(u) for u in union])
+    local = vm.info[np.concatenate(union)]
+    before = local.copy()
+    for j in range(S):
+        for k in range(K):
+            c = cells[k][j]
+            if len(c):
+                pos = offset[k] + np.searchsorted(union[k], c)
+                o = inv2(cell_covariance(np.column_stack([xy[np.full(len(c), k), j],
+                                                          np.full(len(c), heading[k])]),
+                                         covs[np.full(len(c), k), j], vm.centres[c],
+                                         sig_b, sig_r))
+                local[pos] = covariance_intersection(local[pos], o)
+    tr = np.einsum("kii->k", inv2(local)) - np.einsum("kii->k", inv2(before))
+    u_map = np.array([tr[offset[k]:offset[k + 1]].sum() for k in range(K)])
+    u_task = task_penalty(fr.xy, obs.teammate_goals, em.radius)
+    return u_map + em.w_t * max(1.0 - obs.eta, 0.0) * u_task + em.w_d * obs.eta * dist
+
+
+def test_em_utilities_are_the_one_pose_at_a_time_computation_bit_for_bit(paper_world,
+                                                                           paper_cfg):
+    """EM computes every virtual pose's landmark information and cells at once: the same
+    utilities, bit for bit, as one pose at a time, at every decision of a real episode's start
+    (paths near the map's edge, landmarks in and out of range)."""
+    env = TeamEnv(paper_world, paper_cfg.sim)
+    ready, _ = env.reset(seed=3)
+    em = methods.build("em", params=methods.planner_params("em", paper_cfg.planners))
+    checked = with_landmarks = 0
+    for _ in range(15):
+        goals = {}
+        for r in ready:
+            obs = env.observe(r)
+            np.testing.assert_array_equal(em.utilities(obs), _em_reference(em, obs))
+            checked += 1
+            with_landmarks += len(obs.landmark_xy) > 0
+            goals[r] = obs.frontiers.xy[em.choose(obs)]
+        ready, term, trunc, _ = env.step(goals)
+        if term or trunc:
+            break
+    assert checked >= 12 and with_landmarks >= 8, (checked, with_landmarks)
 
 
 def test_planner_constants_come_from_the_config():

@@ -22,7 +22,9 @@ straight path to f, a virtual pose every `path_step` m (and at f):
      carries the landmark's own covariance (`landmark_correction`);
   3. the cells within range receive the predicted cell covariance (the virtual-map formula),
      fused by covariance intersection into the candidate's copy of the map, in path order.
-All candidates advance together, one virtual pose at a time (`predicted_map_gain`).
+All candidates advance together, one virtual pose at a time; what does not depend on the path
+so far (each virtual pose's landmark information, its cells and their observations) is computed
+for every virtual pose at once (`landmark_information`, `predicted_map_gain`).
 """
 
 import numpy as np
@@ -54,6 +56,32 @@ def propagate_straight(P0: np.ndarray, heading: np.ndarray, n: np.ndarray, q_alo
     return Fn @ P0 @ np.swapaxes(Fn, 1, 2) + noise
 
 
+def landmark_information(poses: np.ndarray, landmarks: np.ndarray, landmark_cov: np.ndarray,
+                         sensor_range: float, sig_b: float,
+                         sig_r: float) -> tuple[np.ndarray, np.ndarray]:
+    """What each pose (K, 3) would learn from every landmark (L, 2): (seen (K, L) bool, the
+    landmark within range; information (K, L, 3, 3) of its bearing-range observation in world
+    pose coordinates, the landmark's covariance (L, 2, 2) carried by the observation)."""
+    K, L = len(poses), len(landmarks)
+    d = np.linalg.norm(landmarks[None] - poses[:, None, :2], axis=-1)       # (K, L)
+    seen = (d <= sensor_range) & (d > 0.5)
+    if not seen.any():
+        return seen, np.zeros((K, L, 3, 3))
+    hx, hl = jacobians(np.repeat(poses, L, axis=0), np.tile(landmarks, (K, 1)))
+    S = np.diag([sig_b ** 2, sig_r ** 2]) + hl @ np.tile(landmark_cov, (K, 1, 1)) @ \
+        np.swapaxes(hl, 1, 2)
+    return seen, (np.swapaxes(hx, 1, 2) @ inv2(S) @ hx).reshape(K, L, 3, 3)
+
+
+def corrected(P: np.ndarray, seen: np.ndarray, gain: np.ndarray) -> np.ndarray:
+    """Posterior covariances (K, 3, 3) of poses with prior P after the observations
+    `landmark_information` gives, in information form."""
+    if not seen.any():
+        return P.copy()
+    info = np.linalg.inv(P) + np.einsum("kl,klij->kij", seen.astype(float), gain)
+    return np.where(seen.any(axis=1)[:, None, None], np.linalg.inv(info), P)
+
+
 def landmark_correction(P: np.ndarray, poses: np.ndarray, landmarks: np.ndarray,
                         landmark_cov: np.ndarray, sensor_range: float, sig_b: float,
                         sig_r: float) -> np.ndarray:
@@ -61,18 +89,8 @@ def landmark_correction(P: np.ndarray, poses: np.ndarray, landmarks: np.ndarray,
     landmark (L, 2) within range, in information form, vectorised over poses and landmarks."""
     if len(landmarks) == 0 or len(P) == 0:
         return P.copy()
-    K, L = len(P), len(landmarks)
-    d = np.linalg.norm(landmarks[None] - poses[:, None, :2], axis=-1)       # (K, L)
-    seen = (d <= sensor_range) & (d > 0.5)
-    if not seen.any():
-        return P.copy()
-    hx, hl = jacobians(np.repeat(poses, L, axis=0), np.tile(landmarks, (K, 1)))
-    S = np.diag([sig_b ** 2, sig_r ** 2]) + hl @ np.tile(landmark_cov, (K, 1, 1)) @ \
-        np.swapaxes(hl, 1, 2)
-    gain = (np.swapaxes(hx, 1, 2) @ inv2(S) @ hx).reshape(K, L, 3, 3)
-    info = np.linalg.inv(P) + np.einsum("kl,klij->kij", seen.astype(float), gain)
-    out = np.linalg.inv(info)
-    return np.where(seen.any(axis=1)[:, None, None], out, P)
+    return corrected(P, *landmark_information(poses, landmarks, landmark_cov, sensor_range,
+                                              sig_b, sig_r))
 
 
 def path_samples(start: np.ndarray, goals: np.ndarray, path_step: float):
@@ -96,29 +114,28 @@ def predicted_map_gain(vm, xy: np.ndarray, valid: np.ndarray, heading: np.ndarra
                        P_world: np.ndarray, sig_b: float, sig_r: float) -> np.ndarray:
     """Change of the whole map's A-optimality (sum of cell covariance traces, m^2; negative =
     more certain) when each candidate's virtual poses (K, S) with world covariances (K, S, 3, 3)
-    fold their cells in path order, each candidate into its own copy of the map."""
+    fold their cells in path order, each candidate into its own copy of the map.
+
+    The observations do not depend on the map, so they are computed for every virtual pose at
+    once; the fusion runs in path order, one virtual pose of every candidate per round."""
     K, S = valid.shape
-    cells = [[vm.cells_in_range(xy[k, j]) if valid[k, j] else np.empty(0, int)
-              for j in range(S)] for k in range(K)]
-    union = [np.unique(np.concatenate(c)) if any(len(x) for x in c) else np.empty(0, int)
-             for c in cells]
-    offset = np.cumsum([0] + [len(u) for u in union])
-    local = vm.info[np.concatenate(union)] if offset[-1] else np.empty((0, 2, 2))
+    js, ks = np.nonzero(valid.T)               # the virtual poses, round (path step) major
+    cells, point = vm.cells_in_range_many(xy[ks, js])
+    k_of, j_of = ks[point], js[point]
+    # each candidate's copy of the cells it reaches: candidate-major, cells ascending
+    n_cells = len(vm.centres)
+    keys = np.unique(k_of * n_cells + cells)
+    offset = np.searchsorted(keys, np.arange(K + 1) * n_cells)
+    local = vm.info[keys % n_cells]
     before = local.copy()
-    for j in range(S):
-        pos, ks, cs = [], [], []
-        for k in range(K):
-            c = cells[k][j]
-            if len(c):
-                pos.append(offset[k] + np.searchsorted(union[k], c))
-                ks.append(np.full(len(c), k))
-                cs.append(c)
-        if not pos:
-            continue
-        pos, ks, cs = np.concatenate(pos), np.concatenate(ks), np.concatenate(cs)
-        pose = np.column_stack([xy[ks, j], heading[ks]])
-        obs = inv2(cell_covariance(pose, P_world[ks, j], vm.centres[cs], sig_b, sig_r))
-        local[pos] = covariance_intersection(local[pos], obs)
+    if len(cells):
+        pos = np.searchsorted(keys, k_of * n_cells + cells)
+        pose = np.column_stack([xy[k_of, j_of], heading[k_of]])
+        obs = inv2(cell_covariance(pose, P_world[k_of, j_of], vm.centres[cells], sig_b, sig_r))
+        bounds = np.searchsorted(j_of, np.arange(S + 1))
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if b > a:
+                local[pos[a:b]] = covariance_intersection(local[pos[a:b]], obs[a:b])
     tr = np.einsum("kii->k", inv2(local)) - np.einsum("kii->k", inv2(before))
     return np.array([tr[offset[k]:offset[k + 1]].sum() for k in range(K)])
 
@@ -143,13 +160,19 @@ class EMPlanner:
         P = np.broadcast_to(body_to_world(obs.pose_cov, pose[2]), (K, 3, 3)).copy()
         covs = np.zeros((K, S, 3, 3))
         done = np.zeros(K)
+        # what every virtual pose would learn from the landmarks does not depend on its prior:
+        # all of them at once, (S, K, ...)
+        if len(lm_xy):
+            poses = np.concatenate([np.swapaxes(xy, 0, 1),
+                                    np.broadcast_to(heading, (S, K))[..., None]], axis=-1)
+            seen, gain = landmark_information(poses.reshape(-1, 3), lm_xy, lm_cov,
+                                              obs.sensor_range, sig_b, sig_r)
+            seen, gain = seen.reshape(S, K, -1), gain.reshape(S, K, -1, 3, 3)
         for j in range(S):
             n = np.where(valid[:, j], np.ceil((along[:, j] - done) / step), 0.0)
             P = propagate_straight(P, heading, n, q[0], q[2], q[1])
-            poses = np.column_stack([xy[:, j], heading])
-            P = np.where(valid[:, j, None, None],
-                         landmark_correction(P, poses, lm_xy, lm_cov, obs.sensor_range,
-                                             sig_b, sig_r), P)
+            if len(lm_xy):
+                P = np.where(valid[:, j, None, None], corrected(P, seen[j], gain[j]), P)
             covs[:, j] = P
             done = np.where(valid[:, j], along[:, j], done)
         u_map = predicted_map_gain(obs.virtual_map, xy, valid, heading, covs, sig_b, sig_r)

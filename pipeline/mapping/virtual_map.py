@@ -162,6 +162,22 @@ class VirtualMap:
         d = np.hypot(d[:, 0], d[:, 1])
         return idx[(d <= self.p.sensor_range) & (d >= MIN_RANGE)]
 
+    def cells_in_range_many(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`cells_in_range` of each point (P, 2) at once: (cells, point) with point[i] the row
+        of xy whose range holds cells[i]; grouped by point in row order, each point's cells in
+        `cells_in_range`'s order."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        ij = np.floor(xy / self.p.cell).astype(int)
+        nx = self.nx
+        # a disc's flat indices are right wherever its cell lies in the grid
+        in_grid = np.all((ij[:, None] + self._offsets[None] >= 0)
+                         & (ij[:, None] + self._offsets[None] < nx), axis=2)
+        idx = np.where(in_grid, (ij[:, 0] * nx + ij[:, 1])[:, None] + self._flat_offsets[None], 0)
+        d = self.centres[idx] - xy[:, None]
+        d = np.hypot(d[..., 0], d[..., 1])
+        keep = in_grid & (d <= self.p.sensor_range) & (d >= MIN_RANGE)
+        return idx[keep], np.nonzero(keep)[0]
+
     def cell_of(self, xy: np.ndarray) -> np.ndarray:
         """Index of the cell containing each point (..., 2), clipped to the grid."""
         ij = clip(np.floor(np.asarray(xy) / self.p.cell).astype(int), 0, self.nx - 1)
@@ -312,6 +328,9 @@ class VirtualMapView:
 
     def cells_in_range(self, xy: np.ndarray) -> np.ndarray:
         return self._vm.cells_in_range(xy)
+
+    def cells_in_range_many(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._vm.cells_in_range_many(xy)
 
     def cell_of(self, xy: np.ndarray) -> np.ndarray:
         return self._vm.cell_of(xy)
