@@ -183,3 +183,38 @@ def test_revisit_frontiers_are_the_first_free_direction_of_the_nearest_landmarks
                                    rtol=0, atol=1e-9)
         checked += int(got.sum())
     assert checked > 50
+
+
+def test_pose_landmark_edges_link_each_known_observation_to_its_nearest_kept_row():
+    """Random observation logs, known poses, kept rows (a lone row included) and known
+    landmarks: each observation of a known landmark by a known pose is linked to its nearest
+    kept row (the earlier one on a tie), once per (trajectory, row, landmark), in that order."""
+    from pipeline.sim.knowledge import LocalMap, TeamKnowledge
+    rng = np.random.default_rng(7)
+
+    def brute_force(kn, local, traj_idx, rows_of, lm_ids):
+        return sorted({(t_i, int(np.argmin(np.abs(rows_of[s] - p))),
+                        int(np.searchsorted(lm_ids, j)))
+                       for t_i, s in enumerate(traj_idx) for p, j in zip(*kn.lm_obs[s])
+                       if p < local.n_poses[s] and local.landmarks[j]})
+
+    for trial in range(200):
+        n, L = 3, int(rng.integers(1, 12))
+        kn = object.__new__(TeamKnowledge)   # the method reads the observation logs only
+        kn.lm_obs = [(rng.integers(0, 60, size=m).tolist(), rng.integers(0, L, size=m).tolist())
+                     for m in rng.integers(0, 40, size=n)]
+        kn._lm_obs_arrays = [(np.empty(0, int), np.empty(0, int)) for _ in range(n)]
+        n_poses = rng.integers(0, 60, size=n)
+        rows_of = [np.unique(rng.choice(int(k), size=int(rng.integers(1, 6)))) if k
+                   else np.empty(0, int) for k in n_poses]
+        traj_idx = [s for s in range(n) if len(rows_of[s])]
+        known = rng.random(L) < 0.7
+        lm_ids = np.flatnonzero(known)
+        local = LocalMap(n_poses=n_poses, landmarks=known)
+        for _ in range(2):   # the log grows between decisions: its arrays follow it
+            got = kn._pose_landmark_edges(local, traj_idx, rows_of, lm_ids)
+            want = brute_force(kn, local, traj_idx, rows_of, lm_ids)
+            assert [tuple(e) for e in got.tolist()] == want, trial
+            for pidx, lid in kn.lm_obs:
+                pidx.append(int(rng.integers(0, 60)))
+                lid.append(int(rng.integers(0, L)))

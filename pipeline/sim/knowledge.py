@@ -73,6 +73,7 @@ class TeamKnowledge:
         if not self.per_robot:
             self.landmark_xy *= n
         self.lm_obs = [([], []) for _ in range(n)]   # per robot: (pose indices, landmark ids)
+        self._lm_obs_arrays = [(np.empty(0, int), np.empty(0, int)) for _ in range(n)]
         self.team_map = VirtualMap(vm)
         self.maps = ([self.team_map] * n if comms.perfect
                      else [VirtualMap(vm) for _ in range(n)])
@@ -314,27 +315,50 @@ class TeamKnowledge:
             map_sd=expected_map_rmse(local.n_poses, dict(zip(traj_idx, graph_covs)), r,
                                      slam.current_cov[r], lm_cov.reshape(-1, 2, 2)))
 
+    def _observations(self, s: int) -> tuple[np.ndarray, np.ndarray]:
+        """Robot s's landmark observations as arrays (pose indices, landmark ids), converted
+        from its log as it grows."""
+        pidx, lid = self.lm_obs[s]
+        have_p, have_l = self._lm_obs_arrays[s]
+        n = len(have_p)
+        if n < len(pidx):
+            have_p = np.concatenate([have_p, np.asarray(pidx[n:], int)])
+            have_l = np.concatenate([have_l, np.asarray(lid[n:], int)])
+            self._lm_obs_arrays[s] = (have_p, have_l)
+        return have_p, have_l
+
     def _pose_landmark_edges(self, local: LocalMap, traj_idx: list[int], rows_of: list,
                              lm_ids: np.ndarray) -> np.ndarray:
         """(e, 3) pose-landmark edges (trajectory index, keyframe row, landmark row): each
-        observation r knows of, linked to the nearest keyframe row kept in the graph."""
-        pl = []
+        observation r knows of, linked to the nearest keyframe row kept in the graph (the
+        earlier one on a tie); the distinct edges of each trajectory in (row, landmark) order,
+        the trajectories in traj_idx's order."""
+        width = len(lm_ids)
+        if width == 0 or not traj_idx:
+            return np.empty((0, 3), int)
         row_lm = np.full(len(local.landmarks), -1)
-        row_lm[lm_ids] = np.arange(len(lm_ids))
-        for t_i, s in enumerate(traj_idx):
-            pidx, lid = (np.asarray(a, int) for a in self.lm_obs[s])
-            ok = (pidx < local.n_poses[s]) & (row_lm[lid] >= 0) if len(pidx) else pidx > 0
-            if not ok.any():
-                continue
-            rows = rows_of[s]
-            near = np.clip(np.searchsorted(rows, pidx[ok]), 1, len(rows) - 1) if len(rows) > 1 \
-                else np.zeros(ok.sum(), int)
-            if len(rows) > 1:
-                near = np.where(np.abs(rows[near - 1] - pidx[ok]) <= np.abs(rows[near] - pidx[ok]),
-                                near - 1, near)
-            # the distinct (row, landmark) pairs in lexicographic order, as np.unique(axis=0)
-            # gives them, from one integer key per pair
-            width = len(lm_ids)
-            key = np.unique(near * width + row_lm[lid[ok]])
-            pl.append(np.column_stack([np.full(len(key), t_i), key // width, key % width]))
-        return np.concatenate(pl) if pl else np.empty((0, 3), int)
+        row_lm[lm_ids] = np.arange(width)
+        obs = [self._observations(s) for s in traj_idx]
+        t = np.repeat(np.arange(len(traj_idx)), [len(p) for p, _ in obs])
+        pidx = np.concatenate([p for p, _ in obs])
+        lm_row = row_lm[np.concatenate([lid for _, lid in obs])]
+        ok = (pidx < np.asarray(local.n_poses)[traj_idx][t]) & (lm_row >= 0)
+        t, pidx, lm_row = t[ok], pidx[ok], lm_row[ok]
+        if len(t) == 0:
+            return np.empty((0, 3), int)
+        # every trajectory's rows in one ascending array: trajectory-major keys
+        rows = np.concatenate([rows_of[s] for s in traj_idx])
+        count = np.array([len(rows_of[s]) for s in traj_idx])
+        start = np.cumsum(count) - count
+        span = int(max(rows.max(), pidx.max())) + 1
+        first_after = np.searchsorted(np.repeat(np.arange(len(count)), count) * span + rows,
+                                      t * span + pidx)
+        n_rows, at = count[t], start[t]
+        near = np.minimum(np.maximum(first_after - at, 1), n_rows - 1)   # 0 for a lone row
+        before = rows[at + np.maximum(near - 1, 0)]
+        earlier = (n_rows > 1) & (np.abs(before - pidx) <= np.abs(rows[at + near] - pidx))
+        near = np.where(earlier, near - 1, near)
+        # the distinct (trajectory, row, landmark) triples in lexicographic order
+        deep = int(count.max())
+        key = np.unique((t * deep + near) * width + lm_row)
+        return np.column_stack([key // (deep * width), key // width % deep, key % width])
