@@ -11,8 +11,8 @@ import pytest
 
 from pipeline import methods
 from pipeline.agents.baselines import CostUtility, NearestFrontier, RandomFrontier, task_penalty
-from pipeline.agents.em import (EMPlanner, landmark_correction, path_samples, predicted_map_gain,
-                               propagate_straight)
+from pipeline.agents.em import (EMPlanner, corrected, landmark_information, path_samples,
+                               predicted_map_gain, propagate_straight)
 from pipeline.cache import Pipeline
 from pipeline.config import load_config
 from pipeline.evaluation import grid, run_task
@@ -156,7 +156,7 @@ def test_landmark_correction_matches_a_loop_over_poses_and_landmarks():
     lms = rng.uniform(0, 10, (L, 2))
     B = rng.normal(size=(L, 2, 2))
     lcov = B @ np.swapaxes(B, 1, 2) * 0.01
-    out = landmark_correction(P, poses, lms, lcov, 6.0, 0.004, 0.001)
+    out = corrected(P, *landmark_information(poses, lms, lcov, 6.0, 0.004, 0.001))
     R = np.diag([0.004 ** 2, 0.001 ** 2])
     for k in range(K):
         info = np.linalg.inv(P[k])

@@ -19,7 +19,7 @@ straight path to f, a virtual pose every `path_step` m (and at f):
   1. the pose covariance is propagated from the previous virtual pose (odometry noise summed in
      closed form, `propagate_straight`);
   2. every known landmark within sensor range corrects it, as a bearing-range observation that
-     carries the landmark's own covariance (`landmark_correction`);
+     carries the landmark's own covariance (`landmark_information`, `corrected`);
   3. the cells within range receive the predicted cell covariance (the virtual-map formula),
      fused by covariance intersection into the candidate's copy of the map, in path order.
 All candidates advance together, one virtual pose at a time; what does not depend on the path
@@ -80,17 +80,6 @@ def corrected(P: np.ndarray, seen: np.ndarray, gain: np.ndarray) -> np.ndarray:
         return P.copy()
     info = np.linalg.inv(P) + np.einsum("kl,klij->kij", seen.astype(float), gain)
     return np.where(seen.any(axis=1)[:, None, None], np.linalg.inv(info), P)
-
-
-def landmark_correction(P: np.ndarray, poses: np.ndarray, landmarks: np.ndarray,
-                        landmark_cov: np.ndarray, sensor_range: float, sig_b: float,
-                        sig_r: float) -> np.ndarray:
-    """Posterior world-frame pose covariances (K, 3, 3) after each pose (K, 3) observes every
-    landmark (L, 2) within range, in information form, vectorised over poses and landmarks."""
-    if len(landmarks) == 0 or len(P) == 0:
-        return P.copy()
-    return corrected(P, *landmark_information(poses, landmarks, landmark_cov, sensor_range,
-                                              sig_b, sig_r))
 
 
 def path_samples(start: np.ndarray, goals: np.ndarray, path_step: float):
