@@ -201,9 +201,8 @@ def test_pose_landmark_edges_link_each_known_observation_to_its_nearest_kept_row
     for trial in range(200):
         n, L = 3, int(rng.integers(1, 12))
         kn = object.__new__(TeamKnowledge)   # the method reads the observation logs only
-        kn.lm_obs = [(rng.integers(0, 60, size=m).tolist(), rng.integers(0, L, size=m).tolist())
+        kn.lm_obs = [(rng.integers(0, 60, size=m), rng.integers(0, L, size=m))
                      for m in rng.integers(0, 40, size=n)]
-        kn._lm_obs_arrays = [(np.empty(0, int), np.empty(0, int)) for _ in range(n)]
         n_poses = rng.integers(0, 60, size=n)
         rows_of = [np.unique(rng.choice(int(k), size=int(rng.integers(1, 6)))) if k
                    else np.empty(0, int) for k in n_poses]
@@ -211,10 +210,9 @@ def test_pose_landmark_edges_link_each_known_observation_to_its_nearest_kept_row
         known = rng.random(L) < 0.7
         lm_ids = np.flatnonzero(known)
         local = LocalMap(n_poses=n_poses, landmarks=known)
-        for _ in range(2):   # the log grows between decisions: its arrays follow it
+        for _ in range(2):   # and again once every log has grown by an observation
             got = kn._pose_landmark_edges(local, traj_idx, rows_of, lm_ids)
             want = brute_force(kn, local, traj_idx, rows_of, lm_ids)
             assert [tuple(e) for e in got.tolist()] == want, trial
-            for pidx, lid in kn.lm_obs:
-                pidx.append(int(rng.integers(0, 60)))
-                lid.append(int(rng.integers(0, L)))
+            kn.lm_obs = [(np.r_[pidx, rng.integers(0, 60)], np.r_[lid, rng.integers(0, L)])
+                         for pidx, lid in kn.lm_obs]

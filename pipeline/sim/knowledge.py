@@ -72,8 +72,8 @@ class TeamKnowledge:
                             for _ in range(n if self.per_robot else 1)]
         if not self.per_robot:
             self.landmark_xy *= n
-        self.lm_obs = [([], []) for _ in range(n)]   # per robot: (pose indices, landmark ids)
-        self._lm_obs_arrays = [(np.empty(0, int), np.empty(0, int)) for _ in range(n)]
+        # per robot, its landmark observations in order: (pose indices, landmark ids)
+        self.lm_obs = [(np.empty(0, int), np.empty(0, int)) for _ in range(n)]
         self.team_map = VirtualMap(vm)
         self.maps = ([self.team_map] * n if comms.perfect
                      else [VirtualMap(vm) for _ in range(n)])
@@ -116,8 +116,8 @@ class TeamKnowledge:
             pose = self.slam.n_poses[r] - 1
         self.seen[r, ids] = True
         pose_idx, lm_ids = self.lm_obs[r]
-        pose_idx.extend([pose] * len(ids))
-        lm_ids.extend(ids.tolist())
+        self.lm_obs[r] = (np.concatenate([pose_idx, np.full(len(ids), pose)]),
+                          np.concatenate([lm_ids, np.asarray(ids, int)]))
 
     def update(self, t: int, positions: np.ndarray) -> None:
         """Close team step t: solve, exchange this step's messages (`positions`: the true ones,
@@ -315,18 +315,6 @@ class TeamKnowledge:
             map_sd=expected_map_rmse(local.n_poses, dict(zip(traj_idx, graph_covs)), r,
                                      slam.current_cov[r], lm_cov.reshape(-1, 2, 2)))
 
-    def _observations(self, s: int) -> tuple[np.ndarray, np.ndarray]:
-        """Robot s's landmark observations as arrays (pose indices, landmark ids), converted
-        from its log as it grows."""
-        pidx, lid = self.lm_obs[s]
-        have_p, have_l = self._lm_obs_arrays[s]
-        n = len(have_p)
-        if n < len(pidx):
-            have_p = np.concatenate([have_p, np.asarray(pidx[n:], int)])
-            have_l = np.concatenate([have_l, np.asarray(lid[n:], int)])
-            self._lm_obs_arrays[s] = (have_p, have_l)
-        return have_p, have_l
-
     def _pose_landmark_edges(self, local: LocalMap, traj_idx: list[int], rows_of: list,
                              lm_ids: np.ndarray) -> np.ndarray:
         """(e, 3) pose-landmark edges (trajectory index, keyframe row, landmark row): each
@@ -338,7 +326,7 @@ class TeamKnowledge:
             return np.empty((0, 3), int)
         row_lm = np.full(len(local.landmarks), -1)
         row_lm[lm_ids] = np.arange(width)
-        obs = [self._observations(s) for s in traj_idx]
+        obs = [self.lm_obs[s] for s in traj_idx]
         t = np.repeat(np.arange(len(traj_idx)), [len(p) for p, _ in obs])
         pidx = np.concatenate([p for p, _ in obs])
         lm_row = row_lm[np.concatenate([lid for _, lid in obs])]
