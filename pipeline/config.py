@@ -564,6 +564,11 @@ class EvaluateConfig:
     # <config name>/seed_<s>/, written by `python -m pipeline ship`; no training).
     policies: str = spec("trained", choices=("trained", "shipped"))
     shipped_dir: str = "results/reference/policies"
+    # Whose bundles those are: "" for this config's own, else another config's name (a config
+    # that differs from it only outside train and select, e.g. paper_sweeps, which adds
+    # sweeps to paper's grid, uses paper's policies; the shipped stage checks that they were
+    # trained with this config's train and select sections).
+    shipped_config: str = ""
 
 
 # --------------------------------------------------------------------------------------------------
@@ -793,6 +798,10 @@ def _check_consistency(cfg: Config) -> None:
     if not ev.methods:
         raise ConfigError("evaluate.methods = []: name at least one method of "
                           "pipeline/methods.py (the base cell of the grid)")
+    if ev.shipped_config and ev.shipped_config not in available_configs():
+        raise ConfigError(f"evaluate.shipped_config = {ev.shipped_config}: allowed values are "
+                          f"empty (this config's own bundles) or a config of pipeline/conf/: "
+                          f"{', '.join(available_configs())}")
     for i, sw in enumerate(ev.sweeps):
         for label in ("methods", "team_sizes", "comms", "map_sets", "noises"):
             if not getattr(sw, label):

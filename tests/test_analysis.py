@@ -178,6 +178,22 @@ def test_every_figure_builds_as_pdf_and_png(smoke_outputs, name):
         assert p.is_file() and p.stat().st_size > 1000, p
 
 
+def test_the_sweep_figures_are_drawn_only_for_a_sweep():
+    """The paper grid (base cell with learned_nocomm, map-size sweep) draws no team-size or
+    communication figure; paper_sweeps' grid draws both, from its main-map cells."""
+    from pipeline.stages.figures import sweep_cells
+    base = [(m, 3, "perfect", "main") for m in ("learned", "nearest")] + \
+        [("learned_nocomm", 3, "none", "main"), ("learned", 3, "perfect", "large")]
+    cols = ["method", "team_size", "comm", "map_set"]
+    assert sweep_cells(pd.DataFrame(base, columns=cols), 3) == (None, None)
+    more = pd.DataFrame(base + [("nearest", 4, "perfect", "main"),
+                                ("nearest", 3, "drop50", "main"),
+                                ("nearest", 5, "drop50", "main")], columns=cols)
+    sizes, comms = sweep_cells(more, 3)
+    assert sorted(sizes["team_size"]) == [3, 3, 4]
+    assert sorted(comms["comm"]) == ["drop50", "none", "perfect", "perfect"]
+
+
 def test_select_keeps_the_best_validated_candidate(smoke_outputs):
     import torch
     root, cfg = smoke_outputs

@@ -175,3 +175,30 @@ def test_every_committed_bundle_serves_the_config_of_its_name():
             bundle = json.loads((d / BUNDLE).read_text())
             assert bundle["seed"] == s and bundle["config_name"] == name
             check_bundle(with_seed(cfg, s), d)
+
+
+def test_paper_sweeps_runs_papers_policies_and_grid_and_adds_only_sweeps():
+    """`make shipped CONFIG=paper_sweeps` reads paper's bundles (evaluate.shipped_config), its
+    training and selection have paper's keys, and its grid is paper's with more cells, each of
+    paper's cells at paper's extent: the same base cell and map-size sweep."""
+    from pathlib import Path
+
+    from pipeline.config import with_seed
+    from pipeline.evaluation import extents
+    from pipeline.stages.shipped import check_bundle
+    root = Path(__file__).resolve().parents[1]
+    paper = load_config("paper", ["evaluate.policies=shipped"])
+    sweeps = load_config("paper_sweeps", ["evaluate.policies=shipped"])
+    pipe = Pipeline(STAGES, root=root)
+    for s in paper.train.seeds:
+        assert bundle_dir(sweeps, s, root) == bundle_dir(paper, s, root)
+        check_bundle(with_seed(sweeps, s), bundle_dir(sweeps, s, root))
+        for stage in ("train", "select", "shipped"):
+            assert pipe.key(stage, with_seed(sweeps, s)) == pipe.key(stage, with_seed(paper, s))
+    mine, more = extents(paper), extents(sweeps)
+    assert {c: more[c] for c in mine} == mine
+    assert {c[1] for c in more} - {c[1] for c in mine} == {2, 4, 5}
+    assert {c[2] for c in more} - {c[2] for c in mine} == {"range20", "drop50", "delay10"}
+    assert {c[4] for c in more} - {c[4] for c in mine} == {"mid", "harsh"}
+    with pytest.raises(ConfigError, match="evaluate.shipped_config = nope: allowed values"):
+        load_config("paper", ["evaluate.shipped_config=nope"])

@@ -45,23 +45,19 @@ evaluate:
   methods: [learned, learned_nocomm, nearest, nearest_revisit, random, cost_utility, em]
   # four episode seeds per map in the base cell (the paired claims: with two, the learned team's
   # return over nearest read +4 [-17, +25], with five -11 [-28, +6]; docs/training.md, "How many
-  # episodes a claim needs"); the sweeps run one, and the first training seed's policy except on
-  # the other map sizes (generalisation, every seed)
+  # episodes a claim needs"); the map-size sweep runs one
   seeds: 4
   map_sets:
     # beyond the paper: smaller and larger areas at the same landmark density
     - {name: small, size: 40.0, landmarks: 5}
     - {name: large, size: 120.0, landmarks: 45}
+  # the paper's comparison is the base cell; beside it only the generalisation to other map
+  # sizes (every training seed). The team-size, communication and noise sweeps, beyond the
+  # paper, are paper_sweeps.yaml's (`make shipped CONFIG=paper_sweeps`): the same policies and
+  # base cell, ~20 min on 2 cores against this grid's ~13
   sweeps:
-    - {name: team_size, methods: [learned, nearest, em], team_sizes: [2, 4, 5],
-       comms: [perfect], map_sets: [main], seeds: 1, train_seeds: 1}
-    - {name: comms, methods: [learned, nearest, cost_utility], team_sizes: [3],
-       comms: [range20, drop50, delay10], map_sets: [main], seeds: 1, train_seeds: 1}
     - {name: map_size, methods: [learned, nearest, em], team_sizes: [3],
        comms: [perfect], map_sets: [small, large], seeds: 1}
-    # the paper's noise against a step between and the bounds used as sigma (harsh)
-    - {name: noise, methods: [learned, nearest, em], team_sizes: [3], comms: [perfect],
-       map_sets: [main], noises: [mid, harsh], seeds: 1, train_seeds: 1}
 figures:
   dpi: 110
   docs: true

@@ -23,7 +23,7 @@ from pipeline.stages import maps as maps_stage
 
 EXECUTION_KEYS = ("evaluate.executor", "evaluate.workers", "evaluate.scheduler")
 # Where shipped policies lie: their bytes enter the shipped stage's key, the folder's name not.
-NOT_READ = ("evaluate.shipped_dir",)
+NOT_READ = ("evaluate.shipped_dir", "evaluate.shipped_config")
 
 
 def map_set_configs(cfg: Config) -> dict:

@@ -114,13 +114,13 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
         _save(plots.metric_vs_distance(bd, "eta", "exploration ratio",
                                        cfg.figures.distance_bin), out, "eta_vs_distance", dpi)
         _save(plots.final_metrics(base), out, "final_metrics", dpi)
-        sizes = summary[(summary["comm"] == "perfect") & (summary["map_set"] == "main")]
-        _save(plots.metric_by(sizes, "team_size", "exploration_ratio", "exploration ratio",
-                              "team size"), out, "team_size_scaling", dpi)
-        comms = summary[(summary["team_size"] == cfg.sim.team_size) &
-                        (summary["map_set"] == "main")]
-        _save(plots.metric_by(comms, "comm", "exploration_ratio", "exploration ratio",
-                              "communication"), out, "comm_robustness", dpi)
+        sizes, comms = sweep_cells(summary, cfg.sim.team_size)
+        if sizes is not None:
+            _save(plots.metric_by(sizes, "team_size", "exploration_ratio", "exploration ratio",
+                                  "team size"), out, "team_size_scaling", dpi)
+        if comms is not None:
+            _save(plots.metric_by(comms, "comm", "exploration_ratio", "exploration ratio",
+                                  "communication"), out, "comm_robustness", dpi)
         noisy = noise_sweep[(noise_sweep["team_size"] == cfg.sim.team_size) &
                             (noise_sweep["comm"] == "perfect") &
                             (noise_sweep["map_set"] == "main")]
@@ -130,6 +130,16 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
             gyro = {k: cfg.sim.odometry.gyro_bound_deg / v for k, v in per_bound.items()}
             _save(plots.noise_sweep(noisy, gyro), out, "noise_sweep", dpi)
 
+
+
+def sweep_cells(summary: pd.DataFrame, team_size: int):
+    """The summary rows of the team-size and communication figures (main maps), each None where
+    the grid has no such sweep: one team size only, or no communication beside perfect and none
+    (learned_nocomm's)."""
+    sizes = summary[(summary["comm"] == "perfect") & (summary["map_set"] == "main")]
+    comms = summary[(summary["team_size"] == team_size) & (summary["map_set"] == "main")]
+    return (sizes if sizes["team_size"].nunique() > 1 else None,
+            comms if set(comms["comm"]) - {"perfect", "none"} else None)
 
 
 def figures_variants(cfg: Config) -> dict:

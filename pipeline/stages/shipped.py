@@ -2,7 +2,8 @@
 
 `python -m pipeline ship --config NAME` copies, for every seed of `train.seeds`, the selected
 policy and what the figures read from its training run into
-`<evaluate.shipped_dir>/NAME/seed_<s>/` (a bundle, small enough to commit): policy.pt,
+`<evaluate.shipped_dir>/NAME/seed_<s>/` (NAME: evaluate.shipped_config, else the config's own
+name; a bundle, small enough to commit): policy.pt,
 train_log.csv.gz, heldout.json (the selection's learning evidence), selection.csv and bundle.json
 (the train and select keys and code fingerprints that produced it, the config they read, the
 SHA-256 of each file).
@@ -32,8 +33,13 @@ FILES = ("policy.pt", "train_log.csv.gz", "heldout.json", "selection.csv")
 BUNDLE = "bundle.json"
 
 
+def bundle_name(cfg: Config) -> str:
+    """The config whose bundles `cfg` reads and writes: evaluate.shipped_config, or its own."""
+    return cfg.evaluate.shipped_config or cfg.name
+
+
 def bundle_dir(cfg: Config, seed: int, root: Path) -> Path:
-    return Path(root) / cfg.evaluate.shipped_dir / cfg.name / f"seed_{seed}"
+    return Path(root) / cfg.evaluate.shipped_dir / bundle_name(cfg) / f"seed_{seed}"
 
 
 def _sha(path: Path) -> str:
@@ -63,7 +69,7 @@ def ship(cfg: Config, pipe: Pipeline, log=print) -> list[Path]:
                          for st, folder in (("train", train), ("select", sel))}
             evidence = json.loads((sel / "heldout.json").read_text())
             bundle = {
-                "config_name": cfg.name, "seed": s,
+                "config_name": bundle_name(cfg), "seed": s,
                 **{st: {k: m[k] for k in ("key", "code", "started", "seconds")}
                    for st, m in manifests.items()},
                 "selected": evidence.get("selected"),
@@ -87,9 +93,9 @@ def ship(cfg: Config, pipe: Pipeline, log=print) -> list[Path]:
 def reads(cfg: Config, root: Path) -> dict[str, Path]:
     d = bundle_dir(cfg, one_seed(cfg), root)
     if not (d / BUNDLE).is_file():
-        raise CacheError(f"evaluate.policies=shipped: no shipped policy of config {cfg.name}, "
+        raise CacheError(f"evaluate.policies=shipped: no shipped policy of config {bundle_name(cfg)}, "
                          f"seed {one_seed(cfg)} ({d / BUNDLE} is missing); write one with "
-                         f"`python -m pipeline ship --config {cfg.name}`, or drop "
+                         f"`python -m pipeline ship --config {bundle_name(cfg)}`, or drop "
                          f"evaluate.policies=shipped to train")
     return {f: d / f for f in (BUNDLE, *FILES)}
 
@@ -123,7 +129,7 @@ def check_bundle(cfg: Config, where: Path) -> None:
     for f in FILES:
         if _sha(where / f) != bundle["files"].get(f):
             raise CacheError(f"{where / f}: differs from {BUNDLE} (edited or cut short); ship "
-                             f"it again with `python -m pipeline ship --config {cfg.name}`")
+                             f"it again with `python -m pipeline ship --config {bundle_name(cfg)}`")
     diff = _first_difference(bundle["config"], stage_config(select_stage.STAGE, cfg),
                              stage_config(select_stage.STAGE, Config()))
     if diff:
