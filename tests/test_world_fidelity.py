@@ -275,7 +275,7 @@ def test_planner_constants_come_from_the_config():
 
 # -- the grid ---------------------------------------------------------------------------------
 def test_noise_settings_enter_the_grid_paired():
-    cfg = load_config("paper")
+    cfg = load_config("paper_sweeps")
     sets = {"main": [generate_map(cfg.maps, 0)], "small": [], "large": []}
     tasks = grid(cfg, sets, {0: b"", 1: b""}, reward_params(cfg), net_params(cfg))
     harsh = sorted((t for t in tasks if t.noise_name == "harsh"),
@@ -283,8 +283,8 @@ def test_noise_settings_enter_the_grid_paired():
     paper = [t for t in tasks if t.noise_name == "paper" and t.method == "nearest"
              and t.team_size == 3 and t.comm.name == "perfect"]
     assert {t.method for t in harsh} == {"learned", "nearest", "em"}
-    # the base cell runs the learned method once per training seed on the same episode; the
-    # paper config's noise sweep the first training seed's policy
+    # the base cell runs the learned method once per training seed on the same episode;
+    # paper_sweeps' noise sweep the first training seed's policy
     base = [t for t in tasks if t.noise_name == "paper" and t.method == "learned"
             and t.team_size == 3 and t.comm.name == "perfect" and t.map_set == "main"
             and t.seed_index == 0]
