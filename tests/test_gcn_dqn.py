@@ -11,8 +11,8 @@ from torch_geometric.data import Batch, Data
 from torch_geometric.nn.conv.gcn_conv import gcn_norm
 
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, QNetwork, Transition,
-                                     edge_weights, greedy_actions, landmark_features,
-                                     masked_frontier_q, prepare, td_targets)
+                                     edge_weights, greedy_action, greedy_actions,
+                                     landmark_features, masked_frontier_q, prepare, td_targets)
 from pipeline.config import load_config
 from pipeline.mapping.graph import ExplorationGraph
 from pipeline.sim.reward import RewardParams, reward
@@ -278,6 +278,21 @@ def test_masked_argmax_only_allowed_frontiers():
     for g, ai in zip(graphs[:5], a.tolist()[:5]):
         qg = q[b.ptr[graphs.index(g)]:b.ptr[graphs.index(g) + 1]]
         assert int(greedy_actions(qg, g)[0][0]) == ai
+
+
+def test_one_graphs_greedy_action_is_the_batched_masked_argmax_ties_included():
+    """`greedy_action` (numpy, one graph: every decision's choice) gives `greedy_actions`'
+    choice: the allowed frontier of the highest Q, the lowest index among ties (Q drawn from
+    three values, so most graphs tie), whatever the other vertices' and forbidden frontiers' Q."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        F = int(rng.integers(1, 7))
+        mask = rng.uniform(size=F) < 0.6
+        mask[rng.integers(F)] = True
+        g = _graph(int(rng.integers(0, 5)), F, rng, mask)
+        q = torch.tensor(rng.integers(0, 3, size=g.num_nodes), dtype=torch.float32)
+        q[~g.frontier_mask] = 1e6
+        assert greedy_action(q, g) == int(greedy_actions(q, g)[0][0])
 
 
 def test_targets_bootstrap_through_truncation_not_termination():

@@ -309,6 +309,15 @@ def greedy_actions(q: torch.Tensor, batch: Batch | Data) -> tuple[torch.Tensor, 
     return arg - first, best
 
 
+def greedy_action(q: torch.Tensor, graph: Data) -> int:
+    """`greedy_actions`' choice for one prepared graph, read in numpy: the first allowed frontier
+    of the highest Q (the masked argmax, the lowest frontier index among ties). The same
+    comparisons of the same float32 values as the batched scatters, which cost ~0.5 ms a
+    decision on one graph; a test compares the two."""
+    qf = q.numpy()[graph.frontier_mask.numpy()]
+    return int(np.argmax(np.where(graph.action_mask.numpy(), qf, -np.inf)))
+
+
 def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_q_online: torch.Tensor,
                next_batch: Batch, next_q_target: torch.Tensor, gamma: torch.Tensor,
                double: bool = True) -> torch.Tensor:
@@ -380,8 +389,7 @@ def epsilon_greedy(q: nn.Module, state: Data, eps: float, rng: np.random.Generat
         if guide is not None and explore_guide > 0 and rng.uniform() < explore_guide:
             return int(guide)
         return int(allowed[rng.integers(len(allowed))])
-    a, _ = greedy_actions(q(state), state)
-    return int(a[0])
+    return greedy_action(q(state), state)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -489,18 +497,22 @@ class QNetwork(nn.Module):
         for conv in self.convs:   # each layer's output is its own tensor: ReLU in place
             h = torch.relu_(conv(h, data if self.typed else data.adj_t))
         batch = getattr(data, "batch", None)
-        if batch is None:
-            batch = torch.zeros(len(h), dtype=torch.long)
         ptr = getattr(data, "ptr", None)
         first = ptr[:-1] if ptr is not None else torch.zeros(1, dtype=torch.long)
         current = getattr(data, "current_row", None)   # `batch_graphs`: first[batch], once
-        if current is None:
-            current = first[batch]
-        hidden = torch.relu_(F.linear(torch.cat([h, h[current]], 1), self.head[0].weight,
+        if current is not None:
+            own = h[current]
+        elif batch is None:   # one graph (a decision): its current pose is row 0, no gather
+            own = h[:1].expand(len(h), -1)
+        else:
+            own = h[first[batch]]
+        hidden = torch.relu_(F.linear(torch.cat([h, own], 1), self.head[0].weight,
                                       self.head[0].bias))
         out = F.linear(hidden, self.head[2].weight, self.head[2].bias).squeeze(-1)
         if self.value is None:
             return out
+        if batch is None:
+            batch = torch.zeros(len(h), dtype=torch.long)
         return dueling_q(out, self.value(torch.cat([h[first], _graph_mean(h, batch, len(first))],
                                                    1)).squeeze(-1), data, batch)
 
@@ -683,8 +695,7 @@ class DQN:
 
     @torch.no_grad()
     def greedy(self, state: Data) -> int:
-        a, _ = greedy_actions(self.q(state), state)
-        return int(a[0])
+        return greedy_action(self.q(state), state)
 
     def margin_weight(self, decisions: int) -> float:
         """The large-margin loss's weight at this decision count: margin_weight falling

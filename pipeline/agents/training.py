@@ -32,7 +32,8 @@ from pipeline import methods
 from pipeline.agents.baselines import NearestFrontier, RandomFrontier, nearest_in_graph
 from pipeline.agents.gcn_dqn import (DQN, DQNParams, NetParams, NStep, PrioritizedReplay,
                                      QNetwork, ReplayBuffer, Transition, epsilon_greedy,
-                                     greedy_actions, loops_mask, masked_frontier_q, prepare)
+                                     greedy_action, greedy_actions, loops_mask,
+                                     masked_frontier_q, prepare)
 from pipeline.config import Config, params_from
 from pipeline.sim.episode import TeamEnv
 from pipeline.sim.reward import RewardParams
@@ -106,8 +107,7 @@ class GreedyPolicy:
     @torch.no_grad()
     def choose(self, obs) -> int:
         g = prepare(obs.graph, self.p)
-        a, _ = greedy_actions(self.vertex_q(g), g)
-        return int(a[0])
+        return greedy_action(self.vertex_q(g), g)
 
 
 class EnsemblePolicy(GreedyPolicy):
