@@ -137,6 +137,34 @@ def _drive(slam, robot, n, truth, rng):
     return truth
 
 
+def test_a_newest_poses_refreshed_covariance_is_isam2s_bit_for_bit(paper_world, paper_cfg):
+    """`refreshed_covariance`: for each robot's newest pose, the marginal the last update read,
+    equal bit for bit to iSAM2's `marginalCovariance` asked afresh after other marginals (what a
+    decision asked before); None for an older pose, a landmark, and a teammate's newest pose in a
+    robot's own graph (not refreshed there); a copy each time."""
+    from pipeline.sim.episode import TeamEnv
+    env = _episode(paper_world, paper_cfg, steps=60)
+    slam = env.knowledge.slam
+    for j in sorted(slam.landmarks)[:3]:
+        slam.covariance(landmark_key(j))
+    for r in range(slam.n):
+        key = pose_key(r, slam.n_poses[r] - 1)
+        got = slam.refreshed_covariance(key)
+        assert np.array_equal(got, slam.isam.marginalCovariance(key))
+        got[:] = 0.0
+        assert np.array_equal(slam.refreshed_covariance(key), slam.current_cov[r])
+        assert slam.refreshed_covariance(pose_key(r, slam.n_poses[r] - 2)) is None
+    assert slam.refreshed_covariance(landmark_key(sorted(slam.landmarks)[0])) is None
+    own = TeamEnv(paper_world, sim_with(paper_cfg.sim, max_steps=20, sigma_max=1e9),
+                  estimation="per_robot")
+    ready, _ = own.reset(seed=3)
+    own.step({r: own.world.starts[0, :2] + 5.0 for r in ready})
+    mine = own.knowledge.estimators.slams[1]
+    assert np.array_equal(mine.refreshed_covariance(pose_key(1, mine.n_poses[1] - 1)),
+                          mine.isam.marginalCovariance(pose_key(1, mine.n_poses[1] - 1)))
+    assert mine.refreshed_covariance(pose_key(0, mine.n_poses[0] - 1)) is None
+
+
 def test_landmark_factor_reduces_uncertainty():
     """A second observation of a known landmark from a later pose shrinks that pose's covariance."""
     a, b = _chain(), _chain()

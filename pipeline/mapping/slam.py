@@ -123,6 +123,8 @@ class TeamSlam:
         self.landmarks: dict[int, int] = {}    # landmark id -> robot that first observed it
         self.current = np.zeros((n_robots, 3))  # estimate of each robot's newest pose
         self.current_cov = np.zeros((n_robots, 3, 3))
+        self._refreshed: dict[int, np.ndarray] = {}   # newest pose key -> its covariance, read
+                                                      # by the last update
         # A robot's own estimator (`own` = its index) refreshes only its own newest pose and its
         # marginal covariance after an update, a teammate's newest pose when its next odometry
         # needs it as the initial guess (`_stale`); the joint graph (None) every robot's.
@@ -215,6 +217,7 @@ class TeamSlam:
         self.version += 1
         self._graph = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
+        self._refreshed = {}
         for r in range(self.n):
             if self.own is not None and r != self.own:
                 self._stale.add(r)
@@ -223,6 +226,7 @@ class TeamSlam:
             p = self.isam.calculateEstimatePose2(k)
             self.current[r] = (p.x(), p.y(), p.theta())
             self.current_cov[r] = self.covariance(k)
+            self._refreshed[k] = self.current_cov[r].copy()
 
     def _restart(self) -> None:
         """Solve this update with a fresh iSAM2 over every factor so far, from the failed one's
@@ -258,6 +262,15 @@ class TeamSlam:
     def pending_point(self, j: int) -> np.ndarray:
         """The initial estimate of landmark j, added since the last update."""
         return self._values.atPoint2(landmark_key(j))
+
+    def refreshed_covariance(self, key: int) -> np.ndarray | None:
+        """The marginal covariance the last `update` read for `key` (a copy), if `key` is the
+        newest pose of a robot whose current pose that update refreshed (every robot's in the
+        joint graph, its own in a robot's own graph); None otherwise. Until the next update it is
+        what `covariance(key)` gives, without asking iSAM2 again: a teammate's newest pose in a
+        decision's graph costs no marginal."""
+        c = self._refreshed.get(key)
+        return None if c is None else c.copy()
 
     def covariance(self, key: int) -> np.ndarray:
         """The marginal covariance of one variable, from iSAM2 (see the module docstring for the

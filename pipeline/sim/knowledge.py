@@ -232,8 +232,9 @@ class TeamKnowledge:
         out = []
         for key in keys:
             c = cache.get(key)
-            if c is None:
-                c = cache[key] = slam.covariance(key)
+            if c is None:   # a newest pose's marginal, the last update read already
+                c = slam.refreshed_covariance(key)
+                cache[key] = c = slam.covariance(key) if c is None else c
             out.append(c)
         return np.array(out)
 
