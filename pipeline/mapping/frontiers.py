@@ -55,7 +55,8 @@ class Frontiers:
 
 def _valid(xy: np.ndarray, size: float, landmarks: np.ndarray, robot_xy: np.ndarray,
            p: FrontierParams) -> np.ndarray:
-    xy = np.atleast_2d(xy)
+    """Per point of `xy` (k, 2): outside the boundary band, clear of every known landmark and
+    at least `min_distance` from the robot. Point by point, so one call serves every kind."""
     ok = np.all((xy >= p.boundary_band) & (xy <= size - p.boundary_band), axis=1)
     if len(landmarks):
         d = norms(xy[:, None] - landmarks[None]).min(axis=1)
@@ -64,26 +65,29 @@ def _valid(xy: np.ndarray, size: float, landmarks: np.ndarray, robot_xy: np.ndar
     return ok
 
 
-def exploration_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmarks: np.ndarray,
-                          p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
-    """(xy (k, 2), block ids (k,)) of clustered border cells, nearest to the robot first."""
+def border_cells(vm: VirtualMap) -> np.ndarray:
+    """Flat indices of the free explored cells with an unexplored 4-neighbour (none beyond the
+    map): where exploration frontiers can lie."""
     n = vm.nx
     explored = vm.explored().reshape(n, n)
     free = (vm.logodds < 0).reshape(n, n) & explored
     unexplored = ~explored
-    touches = np.zeros_like(unexplored)   # a 4-neighbour is unexplored (none beyond the map)
+    touches = np.zeros_like(unexplored)
     touches[1:] |= unexplored[:-1]
     touches[:-1] |= unexplored[1:]
     touches[:, 1:] |= unexplored[:, :-1]
     touches[:, :-1] |= unexplored[:, 1:]
-    idx = np.flatnonzero((free & touches).ravel())
+    return np.flatnonzero((free & touches).ravel())
+
+
+def exploration_frontiers(vm: VirtualMap, idx: np.ndarray, robot_xy: np.ndarray,
+                          p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
+    """(xy (k, 2), block ids (k,)) of the valid border cells `idx` clustered, one per block of
+    cells (the cell nearest its block's mean), nearest to the robot first."""
     if len(idx) == 0:
         return np.empty((0, 2)), np.empty(0, int)
+    n = vm.nx
     xy = vm.centres[idx]
-    keep = _valid(xy, vm.p.size, landmarks, robot_xy, p)
-    idx, xy = idx[keep], xy[keep]
-    if len(idx) == 0:
-        return np.empty((0, 2)), np.empty(0, int)
     ij = np.stack([idx // n, idx % n], axis=1) // p.cluster_cells
     nb = -(-n // p.cluster_cells)
     block = ij[:, 0] * nb + ij[:, 1]
@@ -100,43 +104,50 @@ def exploration_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmarks: np.nd
     return reps[keep], blocks[inv[first]][keep]
 
 
-def revisit_frontiers(landmark_ids: np.ndarray, landmarks: np.ndarray, size: float,
-                      robot_xy: np.ndarray, p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
-    """One free point `revisit_distance` from each of the nearest known landmarks, on the side
-    facing the robot where free, else the first free of 8 directions around it."""
-    if len(landmark_ids) == 0 or p.max_revisit == 0:
-        return np.empty((0, 2)), np.empty(0, int)
+def revisit_candidates(landmarks: np.ndarray, robot_xy: np.ndarray,
+                       p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
+    """(the known landmarks' rows, nearest to the robot first (L,); the points
+    `revisit_distance` around each of them (L, 8, 2), the side facing the robot first, then the
+    other `REVISIT_TURNS`)."""
+    if len(landmarks) == 0 or p.max_revisit == 0:
+        return np.empty(0, int), np.empty((0, len(REVISIT_TURNS), 2))
     near = np.argsort(norms(landmarks - robot_xy), kind="stable")
     lm = landmarks[near]                                                    # (L, 2)
     away = robot_xy - lm
     angles = np.arctan2(away[:, 1], away[:, 0])[:, None] + REVISIT_TURNS[None]  # (L, 8)
-    cand = lm[:, None] + p.revisit_distance * np.stack([np.cos(angles), np.sin(angles)], -1)
-    ok = _valid(cand.reshape(-1, 2), size, landmarks, robot_xy, p).reshape(len(lm), -1)
+    return near, lm[:, None] + p.revisit_distance * np.stack([np.cos(angles), np.sin(angles)], -1)
+
+
+def revisit_frontiers(landmark_ids: np.ndarray, near: np.ndarray, cand: np.ndarray,
+                      ok: np.ndarray, p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
+    """One free point near each of the nearest known landmarks that has one (`cand`'s first
+    valid point, `ok` (L, 8)), at most `max_revisit`: (xy (k, 2), landmark ids (k,))."""
     some = np.flatnonzero(ok.any(axis=1))[:p.max_revisit]   # the nearest landmarks with one
     if len(some) == 0:
         return np.empty((0, 2)), np.empty(0, int)
     return cand[some, np.argmax(ok[some], axis=1)], np.asarray(landmark_ids)[near[some]].astype(int)
 
 
-def rendezvous_frontiers(goals: dict[int, np.ndarray], size: float, landmarks: np.ndarray,
-                         robot_xy: np.ndarray, p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
-    ids = [s for s in sorted(goals) if np.all(np.isfinite(goals[s]))]
-    if not ids:
-        return np.empty((0, 2)), np.empty(0, int)
-    xy = np.array([goals[s] for s in ids])
-    ok = _valid(xy, size, landmarks, robot_xy, p)
-    return xy[ok], np.array(ids)[ok]
-
-
 def find_frontiers(vm: VirtualMap, robot_xy: np.ndarray, landmark_ids: np.ndarray,
                    landmarks: np.ndarray, teammate_goals: dict[int, np.ndarray],
                    p: FrontierParams) -> Frontiers:
-    """All frontiers of one decision. If none qualifies, the nearest unexplored valid cell centre
-    is offered as a single exploration frontier (owner -1), so a decision always has a choice."""
+    """All frontiers of one decision. Every kind's candidate points (border cells, points around
+    landmarks, teammates' goals) pass `_valid` in one call. If none qualifies, the nearest
+    unexplored valid cell centre is offered as a single exploration frontier (owner -1), so a
+    decision always has a choice."""
     robot_xy = np.asarray(robot_xy[:2], float)
-    ex, ex_owner = exploration_frontiers(vm, robot_xy, landmarks, p)
-    rv, rv_owner = revisit_frontiers(landmark_ids, landmarks, vm.p.size, robot_xy, p)
-    rz, rz_owner = rendezvous_frontiers(teammate_goals, vm.p.size, landmarks, robot_xy, p)
+    border = border_cells(vm)
+    near, around = revisit_candidates(landmarks, robot_xy, p)
+    mates = [s for s in sorted(teammate_goals) if np.all(np.isfinite(teammate_goals[s]))]
+    goals = np.array([teammate_goals[s] for s in mates]).reshape(-1, 2)
+    n_border, n_around = len(border), len(near) * len(REVISIT_TURNS)
+    ok = _valid(np.concatenate([vm.centres[border], around.reshape(-1, 2), goals]), vm.p.size,
+                landmarks, robot_xy, p)
+    ex, ex_owner = exploration_frontiers(vm, border[ok[:n_border]], robot_xy, p)
+    rv, rv_owner = revisit_frontiers(landmark_ids, near, around, ok[n_border:n_border + n_around]
+                                     .reshape(len(near), len(REVISIT_TURNS)), p)
+    on_goal = ok[n_border + n_around:]
+    rz, rz_owner = goals[on_goal], np.array(mates, int)[on_goal]
     xy = np.concatenate([ex, rv, rz]).reshape(-1, 2)
     kind = np.concatenate([np.full(len(ex), EXPLORATION), np.full(len(rv), REVISIT),
                            np.full(len(rz), RENDEZVOUS)]).astype(int)
