@@ -213,6 +213,10 @@ class FrontierConfig:
     # sonar range), for the `max_revisit` landmarks nearest the robot.
     revisit_distance: float = spec(3.0, gt=0.0)
     max_revisit: int = spec(6, ge=0)
+    # Ours: only landmarks at least this far from the deciding robot get a revisiting frontier,
+    # m (0: every landmark; the sonar range, 7.5 m: only landmarks it does not observe now, so a
+    # robot cannot circle a landmark it sees by taking one revisiting frontier after another).
+    revisit_min_distance: float = spec(0.0, ge=0.0)
     # Clearance a frontier keeps from any known landmark's surface, m, and the smallest distance
     # from the deciding robot (closer goals would be reached at once), m.
     clearance: float = spec(1.0, ge=0.0)

@@ -1,11 +1,13 @@
 """Frontier and exploration-graph invariants, the exploration ratio along an episode, the plot."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from pipeline.agents.baselines import nearest_exploration
 from pipeline.analysis.plots import virtual_map_figure
-from pipeline.mapping.frontiers import EXPLORATION, RENDEZVOUS, REVISIT
+from pipeline.mapping.frontiers import EXPLORATION, RENDEZVOUS, REVISIT, find_frontiers
 from pipeline.mapping.graph import (EDGE_EXPLORE, EDGE_POSE_LANDMARK, EDGE_POSE_POSE,
                                     EDGE_RENDEZVOUS, EDGE_REVISIT, TYPE_CURRENT, TYPE_FRONTIER,
                                     TYPE_OTHER)
@@ -150,39 +152,71 @@ def test_plot_function_draws_the_episode(nf_run):
     fig.canvas.draw()
 
 
+def expected_revisits(robot, lms, ids, p, size):
+    """The revisiting frontiers (xy (k, 2), landmark ids) by their definition, point by point:
+    for the known landmarks at least revisit_min_distance from the robot, in order of distance,
+    the first of the 8 directions (facing the robot, then +-45, +-90, +-135, 180 degrees) whose
+    point revisit_distance away is inside the band, clear of every known landmark and not too
+    near the robot; landmarks with no such point are skipped, and at most max_revisit taken."""
+    turns = np.deg2rad([0, 45, -45, 90, -90, 135, -135, 180])
+    want_xy, want_id = [], []
+    for k in np.argsort(np.hypot(*(lms - robot).T), kind="stable"):
+        if len(want_id) == p.max_revisit:
+            break
+        if np.hypot(*(lms[k] - robot)) < p.revisit_min_distance:
+            continue
+        facing = np.arctan2(robot[1] - lms[k, 1], robot[0] - lms[k, 0])
+        for turn in turns:
+            q = lms[k] + p.revisit_distance * np.array([np.cos(facing + turn),
+                                                        np.sin(facing + turn)])
+            if (np.all((q >= p.boundary_band) & (q <= size - p.boundary_band))
+                    and np.hypot(*(lms - q).T).min() >= p.landmark_radius + p.clearance
+                    and np.hypot(*(q - robot)) >= p.min_distance):
+                want_xy.append(q)
+                want_id.append(int(ids[k]))
+                break
+    return np.reshape(want_xy, (-1, 2)), want_id
+
+
 def test_revisit_frontiers_are_the_first_free_direction_of_the_nearest_landmarks(nf_run):
-    """Each decision's revisiting frontiers, by their definition checked point by point: for the
-    known landmarks in order of distance from the robot, the first of the 8 directions (facing
-    the robot, then +-45, +-90, +-135, 180 degrees) whose point revisit_distance away is inside
-    the band, clear of every known landmark and not too near the robot; landmarks with no such
-    point are skipped, and at most max_revisit are taken."""
+    """Each decision's revisiting frontiers are `expected_revisits` (every landmark: the
+    default revisit_min_distance 0)."""
     env, observations, _ = nf_run
     p = env.knowledge.frontier_params
-    size = env.world.size
-    turns = np.deg2rad([0, 45, -45, 90, -90, 135, -135, 180])
+    assert p.revisit_min_distance == 0
     checked = 0
     for obs in observations:
-        robot, lms = obs.pose[:2], obs.landmark_xy
-        want_xy, want_id = [], []
-        for k in np.argsort(np.hypot(*(lms - robot).T), kind="stable"):
-            if len(want_id) == p.max_revisit:
-                break
-            facing = np.arctan2(robot[1] - lms[k, 1], robot[0] - lms[k, 0])
-            for turn in turns:
-                q = lms[k] + p.revisit_distance * np.array([np.cos(facing + turn),
-                                                            np.sin(facing + turn)])
-                if (np.all((q >= p.boundary_band) & (q <= size - p.boundary_band))
-                        and np.hypot(*(lms - q).T).min() >= p.landmark_radius + p.clearance
-                        and np.hypot(*(q - robot)) >= p.min_distance):
-                    want_xy.append(q)
-                    want_id.append(int(obs.landmark_ids[k]))
-                    break
+        want_xy, want_id = expected_revisits(obs.pose[:2], obs.landmark_xy, obs.landmark_ids, p,
+                                             env.world.size)
         got = obs.frontiers.kind == REVISIT
         np.testing.assert_array_equal(obs.frontiers.owner[got], want_id)
-        np.testing.assert_allclose(obs.frontiers.xy[got], np.reshape(want_xy, (-1, 2)),
-                                   rtol=0, atol=1e-9)
+        np.testing.assert_allclose(obs.frontiers.xy[got], want_xy, rtol=0, atol=1e-9)
         checked += int(got.sum())
     assert checked > 50
+
+
+def test_revisit_frontiers_skip_the_landmarks_nearer_than_revisit_min_distance(nf_run):
+    """With revisit_min_distance at the sonar range, the same decisions' robot poses and known
+    landmarks give `expected_revisits` of only the landmarks out of range, and the landmarks
+    skipped are ones some decisions had (the rule bites)."""
+    env, observations, _ = nf_run
+    p = dataclasses.replace(env.knowledge.frontier_params, revisit_min_distance=7.5)
+    vm, goals = env.knowledge.maps[0], {}
+    checked = dropped = 0
+    for obs in observations:
+        fr = find_frontiers(vm, obs.pose, obs.landmark_ids, obs.landmark_xy, goals, p)
+        want_xy, want_id = expected_revisits(obs.pose[:2], obs.landmark_xy, obs.landmark_ids, p,
+                                             env.world.size)
+        got = fr.kind == REVISIT
+        np.testing.assert_array_equal(fr.owner[got], want_id)
+        np.testing.assert_allclose(fr.xy[got], want_xy, rtol=0, atol=1e-9)
+        d = np.hypot(*(obs.landmark_xy[np.searchsorted(obs.landmark_ids, fr.owner[got])]
+                       - obs.pose[:2]).T)
+        assert np.all(d >= 7.5)
+        before = obs.frontiers.owner[obs.frontiers.kind == REVISIT]
+        dropped += len(set(before.tolist()) - set(fr.owner[got].tolist()))
+        checked += int(got.sum())
+    assert checked > 50 and dropped > 20
 
 
 def test_pose_landmark_edges_link_each_known_observation_to_its_nearest_kept_row():

@@ -2,7 +2,8 @@
 
   - exploration: on the explored/unexplored border near the robot's latest position, clustered to
     one per block of cells and bounded in number;
-  - revisiting: a free point near a previously seen landmark, from which it is observable;
+  - revisiting: a free point near a previously seen landmark, from which it is observable (only
+    for landmarks at least `revisit_min_distance` from the robot);
   - rendezvous: a teammate's current goal, as far as the robot knows it.
 
 None lies in the boundary band, within `clearance` of a known landmark's surface, or nearer than
@@ -39,6 +40,7 @@ class FrontierParams:
     revisit_distance: float
     max_revisit: int
     claim_radius: float
+    revisit_min_distance: float
 
 
 @dataclass
@@ -106,12 +108,15 @@ def exploration_frontiers(vm: VirtualMap, idx: np.ndarray, robot_xy: np.ndarray,
 
 def revisit_candidates(landmarks: np.ndarray, robot_xy: np.ndarray,
                        p: FrontierParams) -> tuple[np.ndarray, np.ndarray]:
-    """(the known landmarks' rows, nearest to the robot first (L,); the points
-    `revisit_distance` around each of them (L, 8, 2), the side facing the robot first, then the
-    other `REVISIT_TURNS`)."""
+    """(the rows of the known landmarks at least `revisit_min_distance` from the robot,
+    nearest to the robot first (L,); the points `revisit_distance` around each of them (L, 8, 2),
+    the side facing the robot first, then the other `REVISIT_TURNS`)."""
     if len(landmarks) == 0 or p.max_revisit == 0:
         return np.empty(0, int), np.empty((0, len(REVISIT_TURNS), 2))
-    near = np.argsort(norms(landmarks - robot_xy), kind="stable")
+    dist = norms(landmarks - robot_xy)
+    near = np.argsort(dist, kind="stable")
+    if p.revisit_min_distance > 0:
+        near = near[dist[near] >= p.revisit_min_distance]
     lm = landmarks[near]                                                    # (L, 2)
     away = robot_xy - lm
     angles = np.arctan2(away[:, 1], away[:, 0])[:, None] + REVISIT_TURNS[None]  # (L, 8)
