@@ -179,11 +179,11 @@ def expected_revisits(robot, lms, ids, p, size):
 
 
 def test_revisit_frontiers_are_the_first_free_direction_of_the_nearest_landmarks(nf_run):
-    """Each decision's revisiting frontiers are `expected_revisits` (every landmark: the
-    default revisit_min_distance 0)."""
+    """Each decision's revisiting frontiers are `expected_revisits` under the paper config's
+    rule: only the landmarks beyond the sonar range (revisit_min_distance 7.5 m)."""
     env, observations, _ = nf_run
     p = env.knowledge.frontier_params
-    assert p.revisit_min_distance == 0
+    assert p.revisit_min_distance == 7.5
     checked = 0
     for obs in observations:
         want_xy, want_id = expected_revisits(obs.pose[:2], obs.landmark_xy, obs.landmark_ids, p,
@@ -191,16 +191,20 @@ def test_revisit_frontiers_are_the_first_free_direction_of_the_nearest_landmarks
         got = obs.frontiers.kind == REVISIT
         np.testing.assert_array_equal(obs.frontiers.owner[got], want_id)
         np.testing.assert_allclose(obs.frontiers.xy[got], want_xy, rtol=0, atol=1e-9)
+        d = np.hypot(*(obs.landmark_xy[np.searchsorted(obs.landmark_ids,
+                                                       obs.frontiers.owner[got])]
+                       - obs.pose[:2]).T)
+        assert np.all(d >= 7.5)
         checked += int(got.sum())
     assert checked > 50
 
 
-def test_revisit_frontiers_skip_the_landmarks_nearer_than_revisit_min_distance(nf_run):
-    """With revisit_min_distance at the sonar range, the same decisions' robot poses and known
-    landmarks give `expected_revisits` of only the landmarks out of range, and the landmarks
-    skipped are ones some decisions had (the rule bites)."""
+def test_revisit_frontiers_at_revisit_min_distance_0_are_every_landmarks(nf_run):
+    """With revisit_min_distance 0 (paper_all_landmarks), the same decisions' robot poses and
+    known landmarks give `expected_revisits` of every known landmark, and the landmarks the
+    paper config's rule skips are ones these decisions would have had (the rule bites)."""
     env, observations, _ = nf_run
-    p = dataclasses.replace(env.knowledge.frontier_params, revisit_min_distance=7.5)
+    p = dataclasses.replace(env.knowledge.frontier_params, revisit_min_distance=0.0)
     vm, goals = env.knowledge.maps[0], {}
     checked = dropped = 0
     for obs in observations:
@@ -210,11 +214,8 @@ def test_revisit_frontiers_skip_the_landmarks_nearer_than_revisit_min_distance(n
         got = fr.kind == REVISIT
         np.testing.assert_array_equal(fr.owner[got], want_id)
         np.testing.assert_allclose(fr.xy[got], want_xy, rtol=0, atol=1e-9)
-        d = np.hypot(*(obs.landmark_xy[np.searchsorted(obs.landmark_ids, fr.owner[got])]
-                       - obs.pose[:2]).T)
-        assert np.all(d >= 7.5)
-        before = obs.frontiers.owner[obs.frontiers.kind == REVISIT]
-        dropped += len(set(before.tolist()) - set(fr.owner[got].tolist()))
+        ruled = obs.frontiers.owner[obs.frontiers.kind == REVISIT]
+        dropped += len(set(fr.owner[got].tolist()) - set(ruled.tolist()))
         checked += int(got.sum())
     assert checked > 50 and dropped > 20
 

@@ -1,6 +1,7 @@
 """Shipped policies: a committed bundle per training seed stands in for training, gives the
 trained evaluation's episodes, and is refused when edited or trained under another config."""
 
+import dataclasses
 import gzip
 import json
 import shutil
@@ -102,7 +103,17 @@ def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypat
             guided.train.dqn.margin_weight, plain.train.dqn.margin_weight) == (0.01, 0.1, 0.0, 0.0)
     assert guided.train.dqn.explore_guide == 1.0 and guided.train.decisions == 20000
     assert (plain.train.decisions, paper.train.decisions) == (40000, 40000)
-    assert plain.sim == paper.sim and plain.evaluate.seeds == paper.evaluate.seeds
+    # the paper config offers revisiting frontiers only beyond the sonar range; the variants
+    # screened before it, and the paper config before it (paper_all_landmarks), every landmark
+    lands = load_config("paper_all_landmarks")
+    assert (paper.sim.frontiers.revisit_min_distance, lands.sim.frontiers.revisit_min_distance,
+            plain.sim.frontiers.revisit_min_distance,
+            frontiers.sim.frontiers.revisit_min_distance,
+            load_config("paper_half_margin").sim.frontiers.revisit_min_distance) == \
+        (7.5, 0.0, 0.0, 0.0, 0.0)
+    assert plain.sim == lands.sim and plain.evaluate.seeds == paper.evaluate.seeds
+    assert dataclasses.replace(lands.sim, frontiers=paper.sim.frontiers) == paper.sim
+    assert lands.train == paper.train
     assert plain.evaluate.methods == ["learned"] == frontiers.evaluate.methods
     # both learners are paid 5 x r_incre in training; paper_margin, the base of the variants
     # screened before that, the paper's reward
@@ -166,8 +177,8 @@ def test_every_committed_bundle_serves_the_config_of_its_name():
     from pipeline.stages.shipped import check_bundle
     root = Path(__file__).resolve().parents[1]
     names = sorted(p.name for p in (root / "results/reference/policies").iterdir())
-    assert {"paper", "paper_all_frontiers", "paper_guided", "paper_plain",
-            "paper_revisit"} <= set(names)
+    assert {"paper", "paper_all_landmarks", "paper_all_frontiers", "paper_guided",
+            "paper_plain", "paper_revisit"} <= set(names)
     for name in names:
         cfg = load_config(name)
         for s in cfg.train.seeds:

@@ -8,6 +8,15 @@ maps:
   landmarks: 20
   # five starts per map so the team-size sweep (2-5 robots) uses a prefix of the same starts
   robots: 5
+sim:
+  frontiers:
+    # revisiting frontiers only for the landmarks a robot does not observe now (beyond the
+    # sonar range, 7.5 m): the paper's "revisiting frontiers near previously visited landmarks".
+    # Offered every landmark, a robot can take one revisit 2 m away after another and circle a
+    # landmark it already sees (EM at 31 % of its decisions, success 0.51); paper_all_landmarks
+    # is the paper config before this (docs/training.md, "Revisiting only landmarks out of
+    # sonar range")
+    revisit_min_distance: 7.5
 train:
   # three training seeds, each its own cached policy; the evaluation runs all three
   seeds: [0, 1, 2]

@@ -14,3 +14,7 @@ train:
     explore_guide: 1.0
     margin_weight: 0.1
     truncation: bootstrap
+# every known landmark gets revisiting frontiers, as when it was screened (paper_all_landmarks)
+sim:
+  frontiers:
+    revisit_min_distance: 0.0
