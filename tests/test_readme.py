@@ -1,0 +1,68 @@
+"""The README's headline table says what `results/reference/paper.json` (the committed metrics of
+`make shipped`) holds: every mean and interval bound at the precision it is printed with."""
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# the table's row labels (their start) -> the methods of the paper config's grid
+ROWS = {
+    "learned (": "learned",
+    "learned, no communication": "learned_nocomm",
+    "EM planner": "em",
+    "cost-utility": "cost_utility",
+    "nearest frontier": "nearest",
+    "nearest, revisiting when uncertain": "nearest_revisit",
+    "random frontier": "random",
+}
+# the table's columns with a mean and interval -> the metric they print
+COLUMNS = {"η final": "exploration_ratio", "success (η ≥ 0.85)": "success_rate",
+           "pose RMSE (m)": "rmse_pose", "landmark RMSE (m)": "rmse_landmark",
+           "team distance (m)": "distance_total"}
+CELL = re.compile(r"^([0-9.]+) \[([0-9.]+), ([0-9.]+)\]$")
+
+
+def headline_table(text: str) -> tuple[list[str], list[list[str]]]:
+    """The header and rows of the first table under '## Headline results'."""
+    lines = text.split("## Headline results", 1)[1].split("\n")
+    start = next(i for i, line in enumerate(lines) if line.startswith("|"))
+    end = next(i for i in range(start, len(lines)) if not lines[i].startswith("|"))
+    cells = [[c.strip() for c in line.strip().strip("|").split("|")] for line in lines[start:end]]
+    return cells[0], cells[2:]
+
+
+def within_print(shown: str, value: float) -> bool:
+    """`shown` is `value` rounded to as many decimals as `shown` prints."""
+    decimals = len(shown.split(".")[1]) if "." in shown else 0
+    return abs(float(shown) - value) <= 0.5 * 10 ** -decimals + 1e-9
+
+
+def test_headline_table_is_the_committed_reference():
+    reference = json.loads((ROOT / "results/reference/paper.json").read_text())
+    header, body = headline_table((ROOT / "README.md").read_text())
+    assert header[0] == "method" and set(COLUMNS) <= set(header)
+    seen = set()
+    for row in body:
+        method = next((m for label, m in ROWS.items() if row[0].startswith(label)), None)
+        assert method is not None, f"README headline row {row[0]!r}: which method is it?"
+        seen.add(method)
+        for column, metric in COLUMNS.items():
+            cell = row[header.index(column)]
+            m = CELL.match(cell)
+            assert m, f"{method} {column}: {cell!r} is not 'mean [lo, hi]'"
+            for shown, suffix in zip(m.groups(), ("", "_lo", "_hi")):
+                value = reference[f"{method}/{metric}{suffix}"]
+                assert within_print(shown, value), \
+                    f"README {method} {column}{suffix}: {shown}, reference {value:.4f}"
+    assert seen == set(ROWS.values())
+
+
+@pytest.mark.parametrize("shown, value, ok", [("0.94", 0.9416, True), ("0.94", 0.9349, False),
+                                              ("676", 676.24, True), ("676", 677.0, False),
+                                              ("0.361", 0.3614, True), ("0.361", 0.3619, False)])
+def test_within_print_is_rounding_at_the_printed_precision(shown, value, ok):
+    assert within_print(shown, value) is ok
