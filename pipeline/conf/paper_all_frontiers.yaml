@@ -4,8 +4,9 @@
 # 5 x r_incre in training, an episode cut at the step limit bootstrapped past it; evaluating the
 # learned team alone. Kept with its shipped policies (`policies/paper_all_frontiers/`, shipped
 # as the paper config's until then: only each bundle.json's config_name changed) as the base
-# of the learner variants screened on it (docs/training.md, "Told the time").
-base: paper_learned
+# of the learner variants screened on it (docs/training.md, "Told the time"). Built on
+# paper_all_landmarks: every known landmark revisitable, as when it was screened.
+base: paper_all_landmarks
 train:
   net:
     actions: all
@@ -14,7 +15,3 @@ train:
     explore_guide: 1.0
     margin_weight: 0.1
     truncation: bootstrap
-# every known landmark gets revisiting frontiers, as when it was screened (paper_all_landmarks)
-sim:
-  frontiers:
-    revisit_min_distance: 0.0

@@ -2,12 +2,9 @@
 # from nearest frontier's choice at 1-2 % of its decisions and is nearest's twin, seeds 1 and 2 at
 # 5-7 % meet the accuracy bar on their own, so the lever tried is a weaker pull toward nearest's
 # choice (docs/training.md, "Half the timed team's margin weight"). Evaluates the learned team
-# alone; its rows pair with the paper config's episodes (paper_all_landmarks's world).
-base: paper_learned
+# alone, every known landmark revisitable (its base, paper_all_landmarks, as when it was
+# screened); its rows pair with the paper config's episodes.
+base: paper_all_landmarks
 train:
   dqn:
     margin_weight: 0.005
-# every known landmark gets revisiting frontiers, as when it was screened (paper_all_landmarks)
-sim:
-  frontiers:
-    revisit_min_distance: 0.0
