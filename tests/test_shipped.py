@@ -113,7 +113,18 @@ def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypat
         (7.5, 0.0, 0.0, 0.0, 0.0)
     assert plain.sim == lands.sim and plain.evaluate.seeds == paper.evaluate.seeds
     assert dataclasses.replace(lands.sim, frontiers=paper.sim.frontiers) == paper.sim
-    assert lands.train == paper.train
+    # the paper config's demonstrator is nearest_revisit; the config before it
+    # (paper_nearest_demo) and every variant screened before, paper_all_landmarks's chain, follow
+    # nearest frontier: the paper config's learner but for the demonstrator
+    nearest_demo = load_config("paper_nearest_demo")
+    assert (paper.train.dqn.demonstrator, nearest_demo.train.dqn.demonstrator,
+            lands.train.dqn.demonstrator, frontiers.train.dqn.demonstrator,
+            plain.train.dqn.demonstrator) == ("nearest_revisit", "nearest", "nearest", "nearest",
+                                              "nearest")
+    assert nearest_demo.sim == paper.sim and lands.train == nearest_demo.train
+    assert nearest_demo.train == dataclasses.replace(
+        paper.train, dqn=dataclasses.replace(paper.train.dqn, demonstrator="nearest"))
+    assert nearest_demo.evaluate.methods == ["learned"] == lands.evaluate.methods
     assert plain.evaluate.methods == ["learned"] == frontiers.evaluate.methods
     # both learners are paid 5 x r_incre in training; paper_margin, the base of the variants
     # screened before that, the paper's reward
@@ -124,8 +135,7 @@ def test_a_config_names_its_base_and_lists_only_what_differs(tmp_path, monkeypat
     assert {load_config(n).train.dqn.incre_scale for n in ("paper_guided", "paper_plain",
                                                              "paper_revisit")} == {1.0}
     revisit = load_config("paper_revisit")
-    assert (paper.train.dqn.demonstrator, revisit.train.dqn.demonstrator) == \
-        ("nearest", "nearest_revisit")
+    assert revisit.train.dqn.demonstrator == "nearest_revisit"
     assert revisit.train.dqn.margin_weight == 0.1 and revisit.train.decisions == 40000
     (tmp_path / "a.yaml").write_text("base: b\nmaps: {count: 4}\n")
     (tmp_path / "b.yaml").write_text("base: a\n")
@@ -177,8 +187,8 @@ def test_every_committed_bundle_serves_the_config_of_its_name():
     from pipeline.stages.shipped import check_bundle
     root = Path(__file__).resolve().parents[1]
     names = sorted(p.name for p in (root / "results/reference/policies").iterdir())
-    assert {"paper", "paper_all_landmarks", "paper_all_frontiers", "paper_guided",
-            "paper_plain", "paper_revisit"} <= set(names)
+    assert {"paper", "paper_nearest_demo", "paper_all_landmarks", "paper_all_frontiers",
+            "paper_guided", "paper_plain", "paper_revisit"} <= set(names)
     for name in names:
         cfg = load_config(name)
         for s in cfg.train.seeds:

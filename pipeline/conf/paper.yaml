@@ -35,10 +35,16 @@ train:
     # (docs/training.md, "Told the time")
     features: clock
   dqn:
-    # half of the exploratory decisions take nearest frontier's goal, half are uniform over the
+    # the demonstrator: nearest frontier, but the nearest allowed revisiting frontier while the
+    # robot's pose covariance trace exceeds planners.nearest_revisit.trace; with revisits only
+    # out of sonar range it succeeds as often as nearest frontier and maps more accurately, and
+    # the learner that follows it too (docs/training.md, "The revisiting demonstrator, revisits
+    # out of sonar range"); paper_nearest_demo is the paper config before, nearest frontier's
+    demonstrator: nearest_revisit
+    # half of the exploratory decisions take the demonstrator's goal, half are uniform over the
     # narrowed set (mostly loops) (docs/training.md, "Guided exploration")
     explore_guide: 0.5
-    # the large-margin loss of DQN from demonstrations on nearest frontier's choice, beside the
+    # the large-margin loss of DQN from demonstrations on the demonstrator's choice, beside the
     # TD loss, at a tenth of paper_all_frontiers's weight: at 0 no training episode finished
     # (docs/training.md, "The large-margin loss", "Told the time")
     margin_weight: 0.01
