@@ -39,7 +39,7 @@ train:
     # robot's pose covariance trace exceeds planners.nearest_revisit.trace; with revisits only
     # out of sonar range it succeeds as often as nearest frontier and maps more accurately, and
     # the learner that follows it too (docs/training.md, "The revisiting demonstrator, revisits
-    # out of sonar range"); paper_nearest_demo is the paper config before, nearest frontier's
+    # out of sonar range"); paper_nearest_demo is the paper config before, guided by nearest
     demonstrator: nearest_revisit
     # half of the exploratory decisions take the demonstrator's goal, half are uniform over the
     # narrowed set (mostly loops) (docs/training.md, "Guided exploration")
