@@ -66,3 +66,25 @@ def test_headline_table_is_the_committed_reference():
                                               ("0.361", 0.3614, True), ("0.361", 0.3619, False)])
 def test_within_print_is_rounding_at_the_printed_precision(shown, value, ok):
     assert within_print(shown, value) is ok
+
+
+def _shown(value: float, digits: int) -> str:
+    return f"{value:+.{digits}f}".replace("-", "−")
+
+
+def test_the_confirmation_in_the_readme_is_the_committed_one():
+    """The README's reading of the declared test (`make shipped CONFIG=paper_confirm`) quotes
+    `results/reference/paper_confirm_targets.csv`: the learned team's success, accuracy against
+    nearest frontier and return against every planner, and whether every bar was met."""
+    import pandas as pd
+    t = pd.read_csv(ROOT / "results/reference/paper_confirm_targets.csv")
+    t = t[t["learner"] == "learned"].set_index(["target", "baseline"])
+    text = (ROOT / "README.md").read_text()
+    for key, digits in ((("success", "nearest"), 3), (("pose RMSE", "nearest"), 3),
+                        (("landmark RMSE", "nearest"), 3), (("return", "nearest"), 1),
+                        (("return", "cost_utility"), 1), (("return", "em"), 1)):
+        r = t.loc[key]
+        shown = (f"{_shown(r['value'], digits)} [{_shown(r['ci_lo'], digits)}, "
+                 f"{_shown(r['ci_hi'], digits)}]")
+        assert shown in text, f"README: {key} of the confirmation should read {shown}"
+    assert ("**every bar met**" in text) == bool(t["met"].all())

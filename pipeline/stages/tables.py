@@ -4,10 +4,11 @@ Writes summary.csv (one row per cell x metric: n, failures, mean, std, IQM, 95 %
 summary.md and summary.tex (the headline view), improvement.csv (probability that the learned
 policy improves on each baseline), paired.csv (every pair of methods of a cell: the paired mean
 difference of each metric over the episodes both ran, its interval and the probability of
-improvement), metrics.json (the contract's flat metrics of the base cell),
-and copies of episodes.csv, decisions.csv and policies.json (which weights the learned rows
-used: the select or shipped artifact of each training seed and the SHA-256 of its policy).
-Published to results/<config>/.
+improvement), metrics.json (the contract's flat metrics of the base cell), targets.csv and
+targets.md (the claim's bars for each learned team of the base cell against the classic
+planners, `pipeline/analysis/targets.py`), and copies of episodes.csv, decisions.csv and
+policies.json (which weights the learned rows used: the select or shipped artifact of each
+training seed and the SHA-256 of its policy). Published to results/<config>/.
 """
 
 import json
@@ -16,8 +17,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.analysis.aggregate import (CELL, improvement_table, metrics_json,
+from pipeline.analysis.aggregate import (CELL, base_cell, improvement_table, metrics_json,
                                          paired_differences, summarise)
+from pipeline.analysis.targets import markdown as targets_markdown
+from pipeline.analysis.targets import target_table
 from pipeline.cache import Stage
 from pipeline.config import Config
 
@@ -50,8 +53,23 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
     improvement_table(paired).to_csv(out / "improvement.csv", index=False)
     metrics = metrics_json(summary, cfg.sim.team_size)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
+    targets = base_targets(episodes, paired, cfg.sim.team_size)
+    targets.to_csv(out / "targets.csv", index=False)
+    (out / "targets.md").write_text(targets_markdown(targets))
     for f in ("episodes.csv", "decisions.csv", "policies.json"):
         shutil.copyfile(ev / f, out / f)
+
+
+def base_targets(episodes: pd.DataFrame, paired: pd.DataFrame, team_size: int) -> pd.DataFrame:
+    """The claim's bars in the base cell (perfect communication) for every learned team there."""
+    cell = base_cell(episodes, team_size)
+    cell = cell[cell["comm"] == "perfect"]
+    rows = paired[(paired["team_size"] == team_size) & (paired["comm"] == "perfect") &
+                  (paired["map_set"] == "main") & (paired["noise"] == "paper")]
+    learners = sorted(m for m in cell["method"].unique() if m.startswith("learned"))
+    tables = [target_table(cell, rows, learner) for learner in learners]
+    tables = [t for t in tables if not t.empty]
+    return pd.concat(tables, ignore_index=True) if tables else target_table(cell, rows)
 
 
 def markdown(df: pd.DataFrame) -> str:
@@ -63,5 +81,6 @@ def markdown(df: pd.DataFrame) -> str:
 
 
 STAGE = Stage(name="tables", area="results", sections=("tables", "sim.team_size"),
-              inputs=("evaluate",), code=("stages/tables.py", "analysis/aggregate.py"), run=run,
+              inputs=("evaluate",),
+              code=("stages/tables.py", "analysis/aggregate.py", "analysis/targets.py"), run=run,
               publish="results")
