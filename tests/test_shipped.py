@@ -223,3 +223,28 @@ def test_paper_sweeps_runs_papers_policies_and_grid_and_adds_only_sweeps():
     assert {c[4] for c in more} - {c[4] for c in mine} == {"mid", "harsh"}
     with pytest.raises(ConfigError, match="evaluate.shipped_config = nope: allowed values"):
         load_config("paper", ["evaluate.shipped_config=nope"])
+
+
+def test_paper_confirm_runs_papers_policies_on_episodes_of_its_own():
+    """`make shipped CONFIG=paper_confirm` reads paper's bundles with paper's keys, runs the
+    learned team, its seeds as one team and the three classic planners on 40 episode seeds per
+    paper map drawn from a base seed no other config uses, and leaves the paper's figures alone."""
+    from pathlib import Path
+
+    from pipeline.config import available_configs, with_seed
+    from pipeline.stages.shipped import check_bundle
+    root = Path(__file__).resolve().parents[1]
+    paper = load_config("paper", ["evaluate.policies=shipped"])
+    confirm = load_config("paper_confirm", ["evaluate.policies=shipped"])
+    pipe = Pipeline(STAGES, root=root)
+    for s in paper.train.seeds:
+        assert bundle_dir(confirm, s, root) == bundle_dir(paper, s, root)
+        check_bundle(with_seed(confirm, s), bundle_dir(confirm, s, root))
+        for stage in ("train", "select", "shipped"):
+            assert pipe.key(stage, with_seed(confirm, s)) == pipe.key(stage, with_seed(paper, s))
+    ev = confirm.evaluate
+    assert set(ev.methods) == {"learned", "learned_ensemble", "nearest", "cost_utility", "em"}
+    assert ev.seeds * confirm.maps.count == 800 and not ev.sweeps and not ev.map_sets
+    assert not confirm.figures.docs
+    others = [n for n in available_configs() if n != "paper_confirm"]
+    assert ev.base_seed not in [load_config(n).evaluate.base_seed for n in others]
