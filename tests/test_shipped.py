@@ -198,24 +198,31 @@ def test_every_committed_bundle_serves_the_config_of_its_name():
             check_bundle(with_seed(cfg, s), d)
 
 
+def _reads_papers_bundles(name: str):
+    """Config `name` (shipped) reads paper's bundles, checked, and its training, selection and
+    shipped stages have paper's keys for every seed; returns (paper, name)'s configs."""
+    from pathlib import Path
+
+    from pipeline.config import with_seed
+    from pipeline.stages.shipped import check_bundle
+    root = Path(__file__).resolve().parents[1]
+    paper = load_config("paper", ["evaluate.policies=shipped"])
+    other = load_config(name, ["evaluate.policies=shipped"])
+    pipe = Pipeline(STAGES, root=root)
+    for s in paper.train.seeds:
+        assert bundle_dir(other, s, root) == bundle_dir(paper, s, root)
+        check_bundle(with_seed(other, s), bundle_dir(other, s, root))
+        for stage in ("train", "select", "shipped"):
+            assert pipe.key(stage, with_seed(other, s)) == pipe.key(stage, with_seed(paper, s))
+    return paper, other
+
+
 def test_paper_sweeps_runs_papers_policies_and_grid_and_adds_only_sweeps():
     """`make shipped CONFIG=paper_sweeps` reads paper's bundles (evaluate.shipped_config), its
     training and selection have paper's keys, and its grid is paper's with more cells, each of
     paper's cells at paper's extent: the same base cell and map-size sweep."""
-    from pathlib import Path
-
-    from pipeline.config import with_seed
     from pipeline.evaluation import extents
-    from pipeline.stages.shipped import check_bundle
-    root = Path(__file__).resolve().parents[1]
-    paper = load_config("paper", ["evaluate.policies=shipped"])
-    sweeps = load_config("paper_sweeps", ["evaluate.policies=shipped"])
-    pipe = Pipeline(STAGES, root=root)
-    for s in paper.train.seeds:
-        assert bundle_dir(sweeps, s, root) == bundle_dir(paper, s, root)
-        check_bundle(with_seed(sweeps, s), bundle_dir(sweeps, s, root))
-        for stage in ("train", "select", "shipped"):
-            assert pipe.key(stage, with_seed(sweeps, s)) == pipe.key(stage, with_seed(paper, s))
+    paper, sweeps = _reads_papers_bundles("paper_sweeps")
     mine, more = extents(paper), extents(sweeps)
     assert {c: more[c] for c in mine} == mine
     assert {c[1] for c in more} - {c[1] for c in mine} == {2, 4, 5}
@@ -229,19 +236,8 @@ def test_paper_confirm_runs_papers_policies_on_episodes_of_its_own():
     """`make shipped CONFIG=paper_confirm` reads paper's bundles with paper's keys, runs the
     learned team, its seeds as one team and the three classic planners on 40 episode seeds per
     paper map drawn from a base seed no other config uses, and leaves the paper's figures alone."""
-    from pathlib import Path
-
-    from pipeline.config import available_configs, with_seed
-    from pipeline.stages.shipped import check_bundle
-    root = Path(__file__).resolve().parents[1]
-    paper = load_config("paper", ["evaluate.policies=shipped"])
-    confirm = load_config("paper_confirm", ["evaluate.policies=shipped"])
-    pipe = Pipeline(STAGES, root=root)
-    for s in paper.train.seeds:
-        assert bundle_dir(confirm, s, root) == bundle_dir(paper, s, root)
-        check_bundle(with_seed(confirm, s), bundle_dir(confirm, s, root))
-        for stage in ("train", "select", "shipped"):
-            assert pipe.key(stage, with_seed(confirm, s)) == pipe.key(stage, with_seed(paper, s))
+    from pipeline.config import available_configs
+    _, confirm = _reads_papers_bundles("paper_confirm")
     ev = confirm.evaluate
     assert set(ev.methods) == {"learned", "learned_ensemble", "nearest", "cost_utility", "em"}
     assert ev.seeds * confirm.maps.count == 800 and not ev.sweeps and not ev.map_sets
