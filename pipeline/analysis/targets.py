@@ -47,12 +47,11 @@ def target_table(episodes: pd.DataFrame, paired: pd.DataFrame, learner: str = "l
         for b in planners:
             r = pair.loc[(b, metric)]
             if b in BEAT_ACCURACY:
-                add(target, b, r["mean_diff"], r["ci_lo"], r["ci_hi"], r["p_improvement"],
-                    f"interval < 0 and P >= {p_min}",
-                    r["ci_hi"] < 0 and r["p_improvement"] >= p_min)
+                bar, met = f"interval < 0 and P >= {p_min}", \
+                    r["ci_hi"] < 0 and r["p_improvement"] >= p_min
             else:
-                add(target, b, r["mean_diff"], r["ci_lo"], r["ci_hi"], r["p_improvement"],
-                    "mean <= 0", r["mean_diff"] <= 0)
+                bar, met = "mean <= 0", r["mean_diff"] <= 0
+            add(target, b, r["mean_diff"], r["ci_lo"], r["ci_hi"], r["p_improvement"], bar, met)
     for b in planners:
         r = pair.loc[(b, "return_mean")]
         add("return", b, r["mean_diff"], r["ci_lo"], r["ci_hi"], r["p_improvement"],

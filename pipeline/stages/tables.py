@@ -20,6 +20,7 @@ import pandas as pd
 from pipeline.analysis.aggregate import (CELL, base_cell, improvement_table, metrics_json,
                                          paired_differences, summarise)
 from pipeline.analysis.targets import markdown as targets_markdown
+from pipeline.analysis.targets import COLUMNS as TARGET_COLUMNS
 from pipeline.analysis.targets import target_table
 from pipeline.cache import Stage
 from pipeline.config import Config
@@ -62,14 +63,11 @@ def run(cfg: Config, inputs: dict, out: Path) -> None:
 
 def base_targets(episodes: pd.DataFrame, paired: pd.DataFrame, team_size: int) -> pd.DataFrame:
     """The claim's bars in the base cell (perfect communication) for every learned team there."""
-    cell = base_cell(episodes, team_size)
-    cell = cell[cell["comm"] == "perfect"]
-    rows = paired[(paired["team_size"] == team_size) & (paired["comm"] == "perfect") &
-                  (paired["map_set"] == "main") & (paired["noise"] == "paper")]
+    cell, rows = (base_cell(df, team_size) for df in (episodes, paired))
+    cell, rows = cell[cell["comm"] == "perfect"], rows[rows["comm"] == "perfect"]
     learners = sorted(m for m in cell["method"].unique() if m.startswith("learned"))
-    tables = [target_table(cell, rows, learner) for learner in learners]
-    tables = [t for t in tables if not t.empty]
-    return pd.concat(tables, ignore_index=True) if tables else target_table(cell, rows)
+    tables = [t for t in (target_table(cell, rows, learner) for learner in learners) if not t.empty]
+    return pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=TARGET_COLUMNS)
 
 
 def markdown(df: pd.DataFrame) -> str:
