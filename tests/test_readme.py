@@ -72,19 +72,45 @@ def _shown(value: float, digits: int) -> str:
     return f"{value:+.{digits}f}".replace("-", "−")
 
 
+CONFIRMATION_QUOTES = ((("success", "nearest"), 3), (("pose RMSE", "nearest"), 3),
+                       (("landmark RMSE", "nearest"), 3), (("return", "nearest"), 1),
+                       (("return", "cost_utility"), 1), (("return", "em"), 1))
+
+
+def _confirmation(name: str):
+    """The learned team's rows of a committed targets table, and the README's text."""
+    import pandas as pd
+    t = pd.read_csv(ROOT / f"results/reference/{name}")
+    return t[t["learner"] == "learned"].set_index(["target", "baseline"]), \
+        (ROOT / "README.md").read_text()
+
+
+def _assert_quoted(t, text: str, name: str, keys) -> None:
+    for key, digits in keys:
+        r = t.loc[key]
+        shown = (f"{_shown(r['value'], digits)} [{_shown(r['ci_lo'], digits)}, "
+                 f"{_shown(r['ci_hi'], digits)}]")
+        assert shown in text, f"README: {key} of {name} should read {shown}"
+
+
 def test_the_confirmation_in_the_readme_is_the_committed_one():
     """The README's reading of the declared test (`make shipped CONFIG=paper_confirm`) quotes
     `results/reference/paper_confirm_targets.csv`: the learned team's success, accuracy against
     nearest frontier and return against every planner, and whether every bar was met."""
-    import pandas as pd
-    t = pd.read_csv(ROOT / "results/reference/paper_confirm_targets.csv")
-    t = t[t["learner"] == "learned"].set_index(["target", "baseline"])
-    text = (ROOT / "README.md").read_text()
-    for key, digits in ((("success", "nearest"), 3), (("pose RMSE", "nearest"), 3),
-                        (("landmark RMSE", "nearest"), 3), (("return", "nearest"), 1),
-                        (("return", "cost_utility"), 1), (("return", "em"), 1)):
-        r = t.loc[key]
-        shown = (f"{_shown(r['value'], digits)} [{_shown(r['ci_lo'], digits)}, "
-                 f"{_shown(r['ci_hi'], digits)}]")
-        assert shown in text, f"README: {key} of the confirmation should read {shown}"
+    t, text = _confirmation("paper_confirm_targets.csv")
+    _assert_quoted(t, text, "paper_confirm_targets.csv", CONFIRMATION_QUOTES)
     assert ("**every bar met**" in text) == bool(t["met"].all())
+
+
+def test_the_from_scratch_confirmation_in_the_readme_is_the_committed_one():
+    """The README's reading of the same test on policies trained from scratch (`make all
+    CONFIG=paper_confirm`) quotes `results/reference/paper_confirm_scratch_targets.csv`: the
+    same six numbers, every missed bar's value and interval, and how many bars were missed."""
+    t, text = _confirmation("paper_confirm_scratch_targets.csv")
+    _assert_quoted(t, text, "paper_confirm_scratch_targets.csv", CONFIRMATION_QUOTES)
+    missed = int((~t["met"]).sum())
+    assert f"**{missed} of {len(t)} bars missed**" in text
+    for key in t.index[~t["met"]]:
+        r = t.loc[key]
+        assert f"{_shown(r['value'], 3)} [{_shown(r['ci_lo'], 3)}, {_shown(r['ci_hi'], 3)}]" \
+            in text, f"README: the missed bar {key} should be quoted"
