@@ -85,11 +85,15 @@ def _confirmation(name: str):
         (ROOT / "README.md").read_text()
 
 
+def _interval(row, digits: int) -> str:
+    """A bar's value and interval as the README prints them."""
+    return (f"{_shown(row['value'], digits)} [{_shown(row['ci_lo'], digits)}, "
+            f"{_shown(row['ci_hi'], digits)}]")
+
+
 def _assert_quoted(t, text: str, name: str, keys) -> None:
     for key, digits in keys:
-        r = t.loc[key]
-        shown = (f"{_shown(r['value'], digits)} [{_shown(r['ci_lo'], digits)}, "
-                 f"{_shown(r['ci_hi'], digits)}]")
+        shown = _interval(t.loc[key], digits)
         assert shown in text, f"README: {key} of {name} should read {shown}"
 
 
@@ -110,7 +114,6 @@ def test_the_from_scratch_confirmation_in_the_readme_is_the_committed_one():
     _assert_quoted(t, text, "paper_confirm_scratch_targets.csv", CONFIRMATION_QUOTES)
     missed = int((~t["met"]).sum())
     assert f"**{missed} of {len(t)} bars missed**" in text
-    for key in t.index[~t["met"]]:
-        r = t.loc[key]
-        assert f"{_shown(r['value'], 3)} [{_shown(r['ci_lo'], 3)}, {_shown(r['ci_hi'], 3)}]" \
-            in text, f"README: the missed bar {key} should be quoted"
+    missed_keys = [(key, 1 if key[0] == "return" else 3) for key in t.index[~t["met"]]
+                   if key[0] != "distance at success"]   # a ratio, without an interval
+    _assert_quoted(t, text, "paper_confirm_scratch_targets.csv (a missed bar)", missed_keys)
