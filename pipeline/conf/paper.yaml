@@ -55,6 +55,11 @@ train:
     # an episode cut at the step limit ends in the learner's targets, as the paper's return and
     # success end it (docs/training.md, "Told the time")
     truncation: terminal
+select:
+  # the snapshot with the best mean return on 20 validation maps x 10 episode seeds (200
+  # episodes): on 60 two of the three from-scratch picks were within one failure's return of
+  # the next candidate (docs/training.md, "Selecting on 200 validation episodes")
+  validation_seeds: 10
 evaluate:
   # every method, nearest_revisit (the accuracy-minded nearest frontier) included
   methods: [learned, learned_nocomm, nearest, nearest_revisit, random, cost_utility, em]

@@ -10,3 +10,6 @@ base: paper
 train:
   dqn:
     gamma: 0.997
+select:
+  # selected on 60 validation episodes, as measured (docs/training.md)
+  validation_seeds: 3

@@ -9,3 +9,6 @@ base: paper
 train:
   dqn:
     gamma: 0.998
+select:
+  # selected on 60 validation episodes, as measured (docs/training.md)
+  validation_seeds: 3

@@ -8,3 +8,6 @@ base: paper_learned
 train:
   dqn:
     demonstrator: nearest
+select:
+  # selected on 60 validation episodes, as every bundle of its chain was shipped
+  validation_seeds: 3

@@ -9,3 +9,6 @@ base: paper
 planners:
   nearest_revisit:
     trace: 0.7
+select:
+  # selected on 60 validation episodes, as measured (docs/training.md)
+  validation_seeds: 3
