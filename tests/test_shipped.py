@@ -232,15 +232,17 @@ def test_paper_sweeps_runs_papers_policies_and_grid_and_adds_only_sweeps():
         load_config("paper", ["evaluate.shipped_config=nope"])
 
 
-def test_paper_confirm_runs_papers_policies_on_episodes_of_its_own():
-    """`make shipped CONFIG=paper_confirm` reads paper's bundles with paper's keys, runs the
-    learned team, its seeds as one team and the three classic planners on 40 episode seeds per
-    paper map drawn from a base seed no other config uses, and leaves the paper's figures alone."""
+@pytest.mark.parametrize("name", ["paper_confirm", "paper_confirm_9400"])
+def test_paper_confirm_runs_papers_policies_on_episodes_of_its_own(name):
+    """`make shipped CONFIG=paper_confirm` (and its fresh twin) reads paper's bundles with
+    paper's keys, runs the learned team, its seeds as one team and the three classic planners on
+    40 episode seeds per paper map drawn from a base seed no other config uses, and leaves the
+    paper's figures alone."""
     from pipeline.config import available_configs
-    _, confirm = _reads_papers_bundles("paper_confirm")
+    _, confirm = _reads_papers_bundles(name)
     ev = confirm.evaluate
     assert set(ev.methods) == {"learned", "learned_ensemble", "nearest", "cost_utility", "em"}
     assert ev.seeds * confirm.maps.count == 800 and not ev.sweeps and not ev.map_sets
     assert not confirm.figures.docs
-    others = [n for n in available_configs() if n != "paper_confirm"]
+    others = [n for n in available_configs() if n != name]
     assert ev.base_seed not in [load_config(n).evaluate.base_seed for n in others]
