@@ -117,3 +117,17 @@ def test_the_from_scratch_confirmation_in_the_readme_is_the_committed_one():
     missed_keys = [(key, 1 if key[0] == "return" else 3) for key in t.index[~t["met"]]
                    if key[0] != "distance at success"]   # a ratio, without an interval
     _assert_quoted(t, text, "paper_confirm_scratch_targets.csv (a missed bar)", missed_keys)
+
+
+def test_the_fresh_confirmation_in_the_readme_is_the_committed_one():
+    """The README's reading of the test on 800 pairs nobody had read (`make shipped
+    CONFIG=paper_confirm_9400`) quotes `results/reference/paper_confirm_9400_targets.csv`: the
+    same six numbers, every missed bar, and how many bars were missed, said of that config."""
+    t, text = _confirmation("paper_confirm_9400_targets.csv")
+    _assert_quoted(t, text, "paper_confirm_9400_targets.csv", CONFIRMATION_QUOTES)
+    said = re.search(r"CONFIG=paper_confirm_9400`[^*]*\*\*(\d+) of (\d+) bars missed\*\*", text)
+    assert said, "README: the paper_confirm_9400 reading should say how many bars it missed"
+    assert (int(said[1]), int(said[2])) == (int((~t["met"]).sum()), len(t))
+    missed_keys = [(key, 1 if key[0] == "return" else 3) for key in t.index[~t["met"]]
+                   if key[0] != "distance at success"]
+    _assert_quoted(t, text, "paper_confirm_9400_targets.csv (a missed bar)", missed_keys)
