@@ -97,6 +97,13 @@ def _assert_quoted(t, text: str, name: str, keys) -> None:
         assert shown in text, f"README: {key} of {name} should read {shown}"
 
 
+def _assert_missed_quoted(t, text: str, name: str) -> None:
+    """Every missed bar's value and interval is in the README."""
+    missed_keys = [(key, 1 if key[0] == "return" else 3) for key in t.index[~t["met"]]
+                   if key[0] != "distance at success"]   # a ratio, without an interval
+    _assert_quoted(t, text, f"{name} (a missed bar)", missed_keys)
+
+
 def test_the_confirmation_in_the_readme_is_the_committed_one():
     """The README's reading of the declared test (`make shipped CONFIG=paper_confirm`) quotes
     `results/reference/paper_confirm_targets.csv`: the learned team's success, accuracy against
@@ -114,9 +121,7 @@ def test_the_from_scratch_confirmation_in_the_readme_is_the_committed_one():
     _assert_quoted(t, text, "paper_confirm_scratch_targets.csv", CONFIRMATION_QUOTES)
     missed = int((~t["met"]).sum())
     assert f"**{missed} of {len(t)} bars missed**" in text
-    missed_keys = [(key, 1 if key[0] == "return" else 3) for key in t.index[~t["met"]]
-                   if key[0] != "distance at success"]   # a ratio, without an interval
-    _assert_quoted(t, text, "paper_confirm_scratch_targets.csv (a missed bar)", missed_keys)
+    _assert_missed_quoted(t, text, "paper_confirm_scratch_targets.csv")
 
 
 def test_the_fresh_confirmation_in_the_readme_is_the_committed_one():
@@ -128,6 +133,4 @@ def test_the_fresh_confirmation_in_the_readme_is_the_committed_one():
     said = re.search(r"CONFIG=paper_confirm_9400`[^*]*\*\*(\d+) of (\d+) bars missed\*\*", text)
     assert said, "README: the paper_confirm_9400 reading should say how many bars it missed"
     assert (int(said[1]), int(said[2])) == (int((~t["met"]).sum()), len(t))
-    missed_keys = [(key, 1 if key[0] == "return" else 3) for key in t.index[~t["met"]]
-                   if key[0] != "distance at success"]
-    _assert_quoted(t, text, "paper_confirm_9400_targets.csv (a missed bar)", missed_keys)
+    _assert_missed_quoted(t, text, "paper_confirm_9400_targets.csv")
